@@ -8,7 +8,7 @@ EXTRAS ?= train,export,dev
 comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: install system-packages test lint head render-head bench-raster clean
+.PHONY: install system-packages test lint head render-head bench-raster face bench-face clean
 
 install: system-packages $(STAMP)
 
@@ -35,6 +35,19 @@ render-head: install
 
 bench-raster: install
 	$(BIN)/python benchmarks/bench_raster.py
+
+# The face model of the default avatar (docs/face.md): dataset (if missing), train or resume,
+# evaluate and write artifacts/face + docs/face, export the decoders with parity checks.
+DATA     ?= runs/synth-cpu
+FACE_RUN ?= runs/face-cpu
+face: install
+	@test -f $(DATA)/dataset.json || $(BIN)/avatar synth --config cpu --out $(DATA)
+	$(BIN)/avatar train-face --data $(DATA) --out $(FACE_RUN) --config cpu
+	$(BIN)/avatar face-artifacts --data $(DATA) --run $(FACE_RUN) --out artifacts/face --docs docs/face
+	$(BIN)/python -m exporters face --artifacts artifacts/face --out $(FACE_RUN)/onnx
+
+bench-face: install
+	$(BIN)/python benchmarks/bench_face.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

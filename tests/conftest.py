@@ -23,3 +23,14 @@ def head(head_build) -> HeadModel:
 @pytest.fixture(scope="session")
 def atlas(head_build):
     return head_build[1]
+
+
+@pytest.fixture(scope="session")
+def synth_tiny(tmp_path_factory):
+    """The ``tiny`` synthetic capture dataset (1 take of 75 frames, 2 cameras, 96 px; ~6 s),
+    built once per session. Tests must not modify it."""
+    from training.data.build import build_dataset, get_config
+
+    root = tmp_path_factory.mktemp("synth") / "tiny"
+    build_dataset(get_config("tiny"), root, progress=False)
+    return root

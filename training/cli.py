@@ -1,6 +1,6 @@
 """The ``avatar`` command line: build and inspect the offline artefacts.
 
-Subcommands (later issues add synth, train and export):
+Subcommands:
 
 * ``avatar build-head --out DIR`` writes ``DIR/head/mesh.npz`` and ``DIR/textures/atlas.png``
   (the bundle layout) and prints the PCA report.
@@ -8,6 +8,9 @@ Subcommands (later issues add synth, train and export):
   turned 30 degrees) to PNGs with the headless rasterizer, so a person can look at it.
 * ``avatar synth --config tiny|cpu|paper --out DIR [--pictures docs/synthetic]`` builds the
   synthetic actor's capture dataset (docs/dataset.md).
+* ``avatar train-face --data DIR --out RUN [--config cpu]`` trains (or resumes) the mouth and
+  eye VAEs; ``avatar face-artifacts --data DIR --run RUN --out artifacts/face --docs docs/face``
+  evaluates them beside baselines and writes the committed artifacts (docs/face.md).
 * ``avatar visemes "Hello world" [--json] [--rate 1.0]`` prints the normalized text, the timed
   phonemes of the duration model and the viseme of each 25 fps frame (docs/text.md).
 * ``avatar tts "Hello" -o hello.wav --timings hello.json [--voice en-us --rate 1.0 --pitch 50]``
@@ -177,6 +180,59 @@ def _synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _face_head(data: str, head_path: str | None):
+    """The head whose blendshapes the dataset's b weigh: ``--head``, or for a dataset made by
+    ``avatar synth`` the procedural head it was made with."""
+    from avatar_runtime.render.head import HeadModel
+    from training.data.dataset import CaptureDataset
+
+    if head_path:
+        return HeadModel.load_npz(head_path)
+    if CaptureDataset(data).manifest.get("producer", {}).get("tool") != "avatar synth":
+        raise AvatarError(f"{data} was not made by 'avatar synth': pass --head mesh.npz, the head "
+                          "its blendshape weights b belong to")
+    from training.head.build import build_head
+
+    return build_head()[0]
+
+
+def _train_face(args: argparse.Namespace) -> int:
+    from training.configs import face_preset
+    from training.models.face_vae import REGIONS
+    from training.train_face import train_face
+
+    overrides = {} if args.steps is None else {"steps": args.steps}
+    config = face_preset(args.config, **overrides)
+    regions = REGIONS if args.region == "both" else (args.region,)
+    try:
+        results = train_face(args.data, args.out, config, head=_face_head(args.data, args.head),
+                             regions=regions, fresh=args.fresh, progress=not args.no_progress)
+    except ValueError as exc:
+        raise AvatarError(str(exc)) from exc
+    for region, m in results.items():
+        print(f"{region}: validation L1 {m['l1']:.4f}, b RMSE {m['b_rmse']:.4f} "
+              f"(working size; checkpoint in {Path(args.out) / region})")
+    return 0
+
+
+def _face_artifacts(args: argparse.Namespace) -> int:
+    from training.face_artifacts import write_face_artifacts
+    from training.models.face_vae import REGIONS
+
+    try:
+        summary = write_face_artifacts(args.data, args.run, args.out, docs=args.docs)
+    except ValueError as exc:
+        raise AvatarError(str(exc)) from exc
+    print((Path(args.out) / "scores.md").read_text())
+    for region in REGIONS:
+        r = summary["regions"][region]
+        print(f"{region}: {r['params'] / 1e6:.2f} M params, decoder {r['decoder_gflop']:.3f} GFLOP,"
+              f" trained {r['step']} steps in {r['train_s']:.0f} s; weights {r['weights_dtype']} "
+              f"(fp16 max abs texture error {r['fp16_max_abs_error'] * 255:.3f} / 255)")
+    print(f"wrote {args.out}" + (f" and pictures in {args.docs}" if args.docs else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``avatar``."""
     parser = argparse.ArgumentParser(prog="avatar", description=__doc__.splitlines()[0])
@@ -211,6 +267,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pictures", help="also write contact_sheet.jpg and style_timeline.png here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)
+    p = sub.add_parser("train-face", help="train the mouth and eye VAEs (resumes a run)")
+    p.add_argument("--data", required=True, help="capture dataset directory")
+    p.add_argument("--out", required=True, help="run directory (one folder per region)")
+    p.add_argument("--config", default="cpu", help="preset: tiny, cpu or paper (default cpu)")
+    p.add_argument("--steps", type=int, help="override the preset's steps per region")
+    p.add_argument("--region", choices=("mouth", "eyes", "both"), default="both")
+    p.add_argument("--head", help="mesh.npz of the head (default: the synthetic actor's)")
+    p.add_argument("--fresh", action="store_true", help="discard the run's checkpoints first")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train_face)
+    p = sub.add_parser("face-artifacts",
+                       help="evaluate a face run; write weights, 518-d params and pictures")
+    p.add_argument("--data", required=True, help="the capture dataset the run trained on")
+    p.add_argument("--run", required=True, help="the train-face run directory")
+    p.add_argument("--out", default="artifacts/face", help="artifact folder (artifacts/face)")
+    p.add_argument("--docs", help="also write the reconstruction picture and loss curves here")
+    p.set_defaults(func=_face_artifacts)
     return parser
 
 

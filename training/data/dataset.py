@@ -274,6 +274,12 @@ class CaptureDataset:
         if verify:
             self.verify()
 
+    @property
+    def content_hash(self) -> str:
+        """sha256 of the manifest, which lists every file's sha256: the data hash a checkpoint
+        records, equal for byte-identical datasets."""
+        return sha256_file(self.root / MANIFEST)
+
     def verify(self) -> None:
         """Check every listed file's size and sha256."""
         for rel, entry in self.manifest["files"].items():

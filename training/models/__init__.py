@@ -1,0 +1,1 @@
+"""The torch models, one architecture per file (STYLE.md: the diffusers single-file policy)."""
