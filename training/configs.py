@@ -44,7 +44,7 @@ class FaceTrainConfig:
     """One face-model training run (both regions use the same settings)."""
 
     model: FaceVAEConfig = field(default_factory=FaceVAEConfig)
-    steps: int = 3000
+    steps: int = 5000
     """Optimizer steps per region."""
     batch: int = 32
     lr: float = 5e-4
@@ -59,9 +59,12 @@ class FaceTrainConfig:
     """MSE on the region's own blendshape weights."""
     w_kl: float = 1e-5
     """The "small KL": weight of KL(q(z|x) || N(0, I)) summed over z's dimensions."""
-    w_adv: float = 0.01
-    """Least-squares adversarial loss of the texture (pix2pix-style patch discriminator)."""
-    adv_start: float = 0.3
+    w_adv: float = 0.0005
+    """Least-squares adversarial loss of the texture (pix2pix-style patch discriminator). The
+    paper gives no weight. On our data, at 0.01 the discriminator won outright (its loss fell to
+    0.05) and the mouth's validation L1 rose by half; at 0.002 the eyes' validation L1 rose 8%
+    and their b RMSE 75% once it switched on (docs/face.md), so the term is kept small."""
+    adv_start: float = 0.6
     """The adversarial term is off for this fraction of the steps, then ramps in over 10%:
     the discriminator judges textures only once the autoencoder draws the right shapes."""
     log_every: int = 50

@@ -34,10 +34,9 @@ from training.evaluate.face_eval import (
     pca_basis,
     scores_json,
     scores_table,
-    upsample,
 )
 from training.face_params import encode_takes, write_params
-from training.models.face_vae import REGIONS, FaceVAE
+from training.models.face_vae import REGIONS, FaceVAE, full_from_delta, resize_to
 from training.train_face import load_face_model
 
 #: The fp16 weights are kept when they move no texel by more than this (half a uint8 step).
@@ -111,7 +110,9 @@ def side_by_side(ds: CaptureDataset, models: dict[str, FaceVAE], path: Path) -> 
                     len(b) // 2})
     tiles: list[list[np.ndarray]] = [[] for _ in picks]
     for region, model in models.items():
-        mean, basis = pca_basis(load_region(ds, train_ranges, region, model.shape), 256)
+        train = load_region(ds, train_ranges, region, model.shape)
+        mean_small = resize_to(train.mean[None], model.shape)[0]
+        basis = pca_basis(train, mean_small, 256)
         for row, f in enumerate(picks):
             i = frames.start + f
             gt = full_region(ds, take, slice(i, i + 1), region)
@@ -119,9 +120,8 @@ def side_by_side(ds: CaptureDataset, models: dict[str, FaceVAE], path: Path) -> 
             small = small.float().div_(255.0)
             z, _ = model.encode(small, torch.from_numpy(np.array(b[f:f + 1])).float())
             _, vae = model.decode_full(z)
-            flat = small.flatten(1) - mean
-            pca = ((flat @ basis) @ basis.T + mean).view_as(small)
-            pca = upsample(pca, model.tex_shape)
+            delta = ((small - mean_small).flatten(1) @ basis @ basis.T).view_as(small)
+            pca = full_from_delta(train.mean, delta)
             for img in (gt[0].permute(1, 2, 0), vae[0], pca[0].permute(1, 2, 0)):
                 tiles[row].append((img.numpy() * 255 + 0.5).astype(np.uint8))
     rows = []

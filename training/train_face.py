@@ -101,6 +101,7 @@ class RegionTrainer:
         self.out_dir, self.data_hash = out_dir, data_hash
         self.tex_shape, self.b_owned = tex_shape, b_owned
         self.model = build_model(config, tex_shape, b_owned)
+        self.model.set_mean(train.mean)
         self.disc = PatchDiscriminator(3, config.disc_channels)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.opt_d = torch.optim.Adam(self.disc.parameters(), lr=config.disc_lr, betas=(0.5, 0.999))

@@ -41,7 +41,8 @@ def fixed_frames(n: int, shape, seed: int = 0) -> RegionFrames:
     coarse = torch.rand(n, 3, 3, 5, generator=g)
     smooth = torch.nn.functional.interpolate(coarse, size=shape, mode="bilinear")
     tex = (smooth * 255).round().to(torch.uint8)
-    return RegionFrames(tex, torch.randn(n, 6, generator=g), np.zeros((n, 2), np.int64))
+    mean = torch.nn.functional.interpolate(coarse.mean(dim=0, keepdim=True), size=MOUTH)[0]
+    return RegionFrames(tex, torch.randn(n, 6, generator=g), np.zeros((n, 2), np.int64), mean)
 
 
 def trainer(tmp_path, config=TINY, region="mouth", frames=None) -> RegionTrainer:
@@ -89,7 +90,9 @@ def test_kl_is_zero_at_the_prior_and_positive_elsewhere() -> None:
 def test_losses_fall_on_a_fixed_batch(tmp_path) -> None:
     # One frame, drawn batch-size times: every step sees the same batch.
     config = face_preset("tiny", lr=3e-3, lr_final=1.0, adv_start=0.5)
-    t = trainer(tmp_path, config, frames=fixed_frames(1, tiny_model().shape))
+    frames = fixed_frames(1, tiny_model().shape)
+    # A mean far from the frame, so the offset the decoder must learn is large.
+    t = trainer(tmp_path, config, frames=replace(frames, mean=1.0 - frames.mean))
     losses = [t.train_step() for _ in range(20)]
     for step in losses:
         assert all(np.isfinite(v) for v in step.values())
@@ -201,3 +204,43 @@ def test_params_encode_and_roundtrip(synth_tiny, tmp_path) -> None:
     np.savez(tmp_path / "bad.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="not an avatar-face-params"):
         load_params(tmp_path / "bad.npz")
+
+
+@pytest.mark.gl
+def test_artifacts_from_a_tiny_run(synth_tiny, head, tmp_path, capsys) -> None:
+    from training.cli import main
+    from training.face_artifacts import FP16_TOLERANCE
+
+    run, out, docs = tmp_path / "run", tmp_path / "art", tmp_path / "docs"
+    assert main(["train-face", "--data", str(synth_tiny), "--out", str(run), "--config", "tiny",
+                 "--steps", "3", "--no-progress"]) == 0
+    assert main(["face-artifacts", "--data", str(synth_tiny), "--run", str(run), "--out", str(out),
+                 "--docs", str(docs)]) == 0
+    printed = capsys.readouterr().out
+    for method in ("mean texture", "PCA-256", "resize only", "VAE", "VAE fp16 weights"):
+        assert f"| mouth | {method} |" in printed and f"| eyes | {method} |" in printed
+    for region in ("mouth", "eyes"):
+        weights, meta, _ = load_checkpoint(out, region)
+        assert meta["weights_dtype"] == "float16"  # a 3-step model is far inside the tolerance
+        assert meta["fp16_max_abs_error"] <= FP16_TOLERANCE
+        assert all(v.dtype == torch.float16 for k, v in weights.items() if "b_mask" not in k)
+        assert not any(k.startswith("disc.") for k in weights)
+        assert set(meta["eval"]) >= {"VAE", "PCA-256"} and meta["step"] == 3
+        model, _ = load_face_model(out, region)
+        assert model.tex_mean.abs().sum() > 0, "the mean texture travels with the weights"
+        assert (docs / f"losses_{region}.png").is_file()
+    params = load_params(out / "params.npz")
+    assert params.x["take1"].shape == (75, N_PARAMS)
+    assert (docs / "reconstruction.jpg").stat().st_size > 10_000
+    assert (out / "scores.md").read_text().startswith("| region | method |")
+
+
+def test_cli_refuses_a_foreign_dataset_without_a_head(tmp_path, capsys) -> None:
+    from training.cli import main
+
+    (tmp_path / "dataset.json").write_text(json.dumps({
+        "format": "avatar-capture", "format_version": 1, "producer": {"tool": "a real rig"},
+        "fps": 25, "size": 256, "expression_names": [], "cameras": [], "takes": []}))
+    (tmp_path / "cameras.json").write_text("{}")
+    assert main(["train-face", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 1
+    assert "pass --head mesh.npz" in capsys.readouterr().err

@@ -29,11 +29,13 @@ class RegionFrames:
         tex: (N, 3, h, w) uint8 at the working size.
         b: (N, 6) float32 blendshape weights.
         index: (N, 2) int64 (take number in the dataset, frame) of each row.
+        mean: (3, H, W) float32 in [0, 1]: the mean texture at the full rectangle size.
     """
 
     tex: torch.Tensor
     b: torch.Tensor
     index: np.ndarray
+    mean: torch.Tensor
 
     def __len__(self) -> int:
         return int(self.b.shape[0])
@@ -71,6 +73,7 @@ def load_region(
 ) -> RegionFrames:
     """Load ``region`` of the frame ``ranges`` (``ds.split()`` output) at working size ``shape``."""
     texs, bs, index = [], [], []
+    total: torch.Tensor | None = None
     for name, frames in ranges:
         take = ds.take(name)
         src = region_array(take, region)
@@ -78,9 +81,13 @@ def load_region(
         for i in range(start, stop, _CHUNK):
             j = min(i + _CHUNK, stop)
             texs.append(working_tex(src[i:j], shape))
+            part = torch.from_numpy(np.array(src[i:j])).sum(dim=0, dtype=torch.float64)
+            total = part if total is None else total + part
         bs.append(torch.from_numpy(np.array(take.b[start:stop])))
         t = ds.take_names.index(name)
         index.append(np.stack([np.full(stop - start, t), np.arange(start, stop)], axis=1))
     if not texs:
         raise ValueError("no frames to load: the frame ranges are empty")
-    return RegionFrames(torch.cat(texs), torch.cat(bs).float(), np.concatenate(index))
+    n = sum(len(t) for t in texs)
+    mean = (total / (255.0 * n)).permute(2, 0, 1).float()  # (3, H, W)
+    return RegionFrames(torch.cat(texs), torch.cat(bs).float(), np.concatenate(index), mean)

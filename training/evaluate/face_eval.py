@@ -4,11 +4,15 @@ measured in the same run, so that its numbers mean something.
 Every method is scored on what the runtime would upload: the texture at the full atlas
 rectangle size, against the captured one. Rows, per region:
 
-* ``mean texture``: the training frames' mean (at the working size, resized like the VAE's);
+* ``mean texture``: the training frames' mean (full size);
 * ``PCA-256``: a linear autoencoder with the VAE's latent size, fit on the training frames at
   the working size (randomized SVD), the strong baseline;
 * ``resize only``: the ground truth down to the working size and back: the bound that the
-  working resolution alone puts on any model at that size;
+  working resolution alone puts on any model at that size.
+
+Like the VAE's decoder, PCA and "resize only" go from the working size to the full one as the
+full-size mean plus the resized offset from it (``full_from_delta``), so all methods share the
+path and differ only in the offset they produce.
 * ``VAE``: encoder mean -> decoder, with fp32 weights and with the weights rounded to fp16.
 
 Texture L1 (mean absolute error in [0, 1] units), PSNR (dB, the mean over frames) and SSIM
@@ -24,12 +28,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import torch
-import torch.nn.functional as F
 from pytorch_msssim import ssim
 
 from training.data.dataset import CaptureDataset
 from training.data.face_frames import RegionFrames, full_region, load_region
-from training.models.face_vae import FaceVAE
+from training.models.face_vae import FaceVAE, full_from_delta, resize_to
 
 _CHUNK = 50
 
@@ -54,11 +57,6 @@ def texture_scores(pred: torch.Tensor, target: torch.Tensor) -> tuple[float, flo
     return float(l1.sum()), float(psnr.sum()), float(s.sum())
 
 
-def upsample(tex: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
-    """Working size -> the full rectangle, as the decoder's graph does it (bilinear)."""
-    return F.interpolate(tex, size=shape, mode="bilinear", align_corners=False).clamp(0, 1)
-
-
 def _score(
     ds: CaptureDataset,
     val_ranges: list[tuple[str, slice]],
@@ -81,14 +79,13 @@ def _score(
     return sums[0] / n, sums[1] / n, sums[2] / n
 
 
-def pca_basis(frames: RegionFrames, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(mean (D,), basis (D, k)) of the training textures (flattened, working size)."""
-    x = frames.tex.flatten(1).float().div_(255.0)  # (N, D)
-    mean = x.mean(dim=0)
-    x -= mean
+def pca_basis(frames: RegionFrames, center: torch.Tensor, k: int) -> torch.Tensor:
+    """(D, k): the top-k principal directions of the training textures (working size,
+    flattened) about ``center`` (3, h, w), by randomized SVD."""
+    x = (frames.tex.float().div_(255.0) - center).flatten(1)  # (N, D)
     torch.manual_seed(0)
     _, _, v = torch.svd_lowrank(x, q=min(k, *x.shape), niter=4)
-    return mean, v
+    return v
 
 
 def half_rounded(model: FaceVAE) -> FaceVAE:
@@ -106,7 +103,7 @@ def evaluate_region(
 ) -> dict[str, TextureScores]:
     """Method name -> scores on the validation frames of ``region``."""
     train_ranges, val_ranges = ds.split()
-    shape, full = model.shape, model.tex_shape
+    shape = model.shape
     train = load_region(ds, train_ranges, region, shape)
     val = load_region(ds, val_ranges, region, shape)
     mask = model.b_mask.bool()
@@ -116,20 +113,23 @@ def evaluate_region(
         return math.sqrt(float((b_hat - val_b)[:, mask].square().mean()))
 
     out: dict[str, TextureScores] = {}
-    mean_tex = train.tex.float().mean(dim=0, keepdim=True).div_(255.0)
-    mean_full = upsample(mean_tex, full)
+    mean_full, mean_small = train.mean, resize_to(train.mean[None], shape)[0]
+
+    def residual(small: torch.Tensor) -> torch.Tensor:  # the decoder's path to full size
+        return full_from_delta(mean_full, small - mean_small)
+
     out["mean texture"] = TextureScores(
         *_score(ds, val_ranges, region, lambda a, b, t: mean_full.expand(b - a, -1, -1, -1)),
         b_rmse=b_rmse(train.b.mean(dim=0, keepdim=True).expand_as(val_b)),
     )
-    mu, basis = pca_basis(train, pca_k)
-    flat = val_tex.flatten(1) - mu
-    pca = ((flat @ basis) @ basis.T + mu).view_as(val_tex)
+    basis = pca_basis(train, mean_small, pca_k)
+    flat = (val_tex - mean_small).flatten(1)
+    pca = ((flat @ basis) @ basis.T).view_as(val_tex) + mean_small
     out[f"PCA-{pca_k}"] = TextureScores(
-        *_score(ds, val_ranges, region, lambda a, b, t: upsample(pca[a:b], full))
+        *_score(ds, val_ranges, region, lambda a, b, t: residual(pca[a:b]))
     )
     out["resize only"] = TextureScores(
-        *_score(ds, val_ranges, region, lambda a, b, t: upsample(val_tex[a:b], full))
+        *_score(ds, val_ranges, region, lambda a, b, t: residual(val_tex[a:b]))
     )
     for name, m in (("VAE", model.eval()), ("VAE fp16 weights", half_rounded(model))):
         z, _ = m.encode(val_tex, val_b)

@@ -3,6 +3,9 @@ texture (paper Sec. 3), and the rule that decides which region owns which of the
 
 The encoder reads the region's texture crop (at the config's working scale) and b; z has 256
 dimensions. The decoder turns z back into the texture and into the weights the region *owns*.
+The texture is decoded as an offset from the training frames' mean texture: the offset goes
+through the working size, the mean is kept at full size, so the static high-frequency detail
+(which a half-size model cannot draw) is never lost.
 
 **Who owns b.** The paper trains two VAEs that each "reconstruct shape weights b", but the
 runtime must get each weight from one place. We give every PCA blendshape to the region whose
@@ -77,6 +80,9 @@ class FaceVAE(nn.Module):
         self.tex_shape = (int(tex_shape[0]), int(tex_shape[1]))
         self.shape = working_shape(self.tex_shape, config.tex_scale, len(config.channels))
         self.register_buffer("b_mask", torch.tensor(b_owned, dtype=torch.float32))
+        # The training frames' mean texture, at full size and at the working size (set_mean).
+        self.register_buffer("tex_mean", torch.zeros(3, *self.tex_shape))
+        self.register_buffer("tex_mean_small", torch.zeros(3, *self.shape))
         c = config.channels
         h0, w0 = (s // 2 ** len(c) for s in self.shape)
         self.grid = (h0, w0)
@@ -99,32 +105,47 @@ class FaceVAE(nn.Module):
         rc = tuple(reversed(c))
         for cin, cout in zip((config.bottleneck, *rc[:-1]), rc, strict=True):
             dec += [nn.ConvTranspose2d(cin, cout, 4, stride=2, padding=1), act]
-        dec += [nn.Conv2d(c[0], 3, 3, padding=1)]
-        self.dec_tex = nn.Sequential(*dec)
+        out = nn.Conv2d(c[0], 3, 3, padding=1)
+        nn.init.zeros_(out.weight)  # start at the mean texture: offset 0 for every z
+        nn.init.zeros_(out.bias)
+        self.dec_tex = nn.Sequential(*dec, out)
         self.dec_b = nn.Sequential(
             nn.Linear(config.latent, config.b_hidden), act, nn.Linear(config.b_hidden, N_B)
         )
 
+    @torch.no_grad()
+    def set_mean(self, tex_mean: torch.Tensor) -> None:
+        """Store the training frames' mean texture (3, H, W) in [0, 1] at full size."""
+        self.tex_mean.copy_(tex_mean)
+        self.tex_mean_small.copy_(resize_to(tex_mean[None].float(), self.shape)[0])
+
     def encode(self, tex: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mu, logvar) of q(z | tex, b), each (B, latent)."""
-        h = torch.cat([self.enc_tex(tex), self.enc_b(b)], dim=1)  # (B, feat + b_hidden)
+        h = torch.cat([self.enc_tex(tex - self.tex_mean_small), self.enc_b(b)], dim=1)
         mu, logvar = self.enc_fc(h).float().chunk(2, dim=1)
         return mu, logvar.clamp(-20.0, 10.0)
 
-    def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(b, tex): the owned weights (others exactly 0), (B, 6), and the texture at the
-        working size, (B, 3, h, w) in [0, 1]."""
+    def decode_delta(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(b, delta): the owned weights (others exactly 0), (B, 6), and the texture's offset
+        from the mean at the working size, (B, 3, h, w) in [-1, 1]."""
         h = self.dec_fc(z).view(-1, self.config.bottleneck, *self.grid)  # (B, C, h0, w0)
-        tex = torch.sigmoid(self.dec_tex(h))  # (B, 3, h, w)
+        delta = torch.tanh(self.dec_tex(h))  # (B, 3, h, w)
         b = self.dec_b(z) * self.b_mask  # (B, 6)
-        return b, tex
+        return b, delta
+
+    def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(b, tex): the owned weights and the texture at the working size (B, 3, h, w)."""
+        b, delta = self.decode_delta(z)
+        return b, self.tex_mean_small + delta
 
     def decode_full(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """What the runtime gets: (b (B, 6), tex (B, H, W, 3) in [0, 1] at the atlas rectangle
-        size, channels last so it uploads as is)."""
-        b, tex = self.decode(z)
-        full = F.interpolate(tex, size=self.tex_shape, mode="bilinear", align_corners=False)
-        return b, full.clamp(0.0, 1.0).permute(0, 2, 3, 1)
+        size, channels last so it uploads as is).
+
+        The full-size mean carries the static detail (skin grain, lashes) at full resolution;
+        only the offset from it goes through the working size and is resized up."""
+        b, delta = self.decode_delta(z)
+        return b, full_from_delta(self.tex_mean, delta).permute(0, 2, 3, 1)
 
     def forward(
         self,
@@ -158,6 +179,13 @@ class FaceVAE(nn.Module):
                 macs += h * w * m.in_channels * m.out_channels * 9
         macs += sum(m.in_features * m.out_features for m in self.dec_b if isinstance(m, nn.Linear))
         return 2 * macs
+
+
+def full_from_delta(tex_mean: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) in [0, 1]: the full-size mean plus a working-size offset resized up
+    (bilinear), the one way every method here goes from the working size to the rectangle."""
+    up = F.interpolate(delta, size=tex_mean.shape[-2:], mode="bilinear", align_corners=False)
+    return (tex_mean + up).clamp(0.0, 1.0)
 
 
 def to_unit(tex: torch.Tensor) -> torch.Tensor:
