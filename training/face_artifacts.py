@@ -102,12 +102,12 @@ def write_face_artifacts(
 def side_by_side(ds: CaptureDataset, models: dict[str, FaceVAE], path: Path) -> Path:
     """Rows of validation frames; per region: ground truth | VAE | PCA-256, at full size.
 
-    The frames: the widest jaw opening, the highest and lowest brows, and the middle frame."""
+    The frames: the widest and the most closed jaw, the highest and the lowest brows."""
     train_ranges, val_ranges = ds.split()
     take, frames = val_ranges[0]
     b = ds.take(take).b[frames]
-    picks = sorted({int(np.argmin(b[:, 0])), int(np.argmax(b[:, 4])), int(np.argmin(b[:, 4])),
-                    len(b) // 2})
+    picks = sorted({int(np.argmin(b[:, 0])), int(np.argmax(b[:, 0])), int(np.argmax(b[:, 4])),
+                    int(np.argmin(b[:, 4]))})
     tiles: list[list[np.ndarray]] = [[] for _ in picks]
     for region, model in models.items():
         train = load_region(ds, train_ranges, region, model.shape)
