@@ -6,7 +6,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from training.models.animation_net import AnimationNet
 from training.models.face_vae import FaceVAE
+from training.models.sequence_vae import SequenceVAE
+from training.models.style_vae_2d import StyleVAE2D
 
 
 class FaceDecoderExport(nn.Module):
@@ -23,3 +26,38 @@ class FaceDecoderExport(nn.Module):
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.vae.decode_full(z)
+
+
+class AnimationNetExport(nn.Module):
+    """(visemes (B, T) int64, z_style (B, 128)) -> (x_mouth, Z_eyes, Z_pose), for T a multiple
+    of 16: the runtime pads the visemes by repeating the last one, which gives the same result
+    as the torch model's own padding (``AnimationNet.forward``)."""
+
+    def __init__(self, net: AnimationNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, visemes: torch.Tensor, z_style: torch.Tensor):
+        return self.net.forward_aligned(visemes, z_style)
+
+
+class PriorDecoderExport(nn.Module):
+    """A prior's decoder: Z (B, T', 128) -> x (B, T' * 2^N, dim), raw (de-standardized)."""
+
+    def __init__(self, prior: SequenceVAE) -> None:
+        super().__init__()
+        self.prior = prior
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.prior.decode(z)
+
+
+class StyleDecoder2DExport(nn.Module):
+    """A 2D style-map point (B, 2) -> z_style (B, 128)."""
+
+    def __init__(self, vae: StyleVAE2D) -> None:
+        super().__init__()
+        self.vae = vae
+
+    def forward(self, point: torch.Tensor) -> torch.Tensor:
+        return self.vae.decode(point)

@@ -233,6 +233,23 @@ def _face_artifacts(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_animation(args: argparse.Namespace) -> int:
+    from training.configs import animation_preset
+    from training.face_params import load_params
+    from training.train_animation import train_animation
+
+    overrides = {k: v for k, v in (("prior_steps", args.prior_steps),
+                                   ("anim_steps", args.anim_steps)) if v is not None}
+    try:
+        params = load_params(args.params)
+        train_animation(params, args.out, animation_preset(args.config, **overrides),
+                        fresh=args.fresh, progress=not args.no_progress)
+    except (ValueError, OSError) as exc:
+        raise AvatarError(str(exc)) from exc
+    print(f"animation model trained; checkpoints and loss curves in {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``avatar``."""
     parser = argparse.ArgumentParser(prog="avatar", description=__doc__.splitlines()[0])
@@ -284,6 +301,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="artifacts/face", help="artifact folder (artifacts/face)")
     p.add_argument("--docs", help="also write the reconstruction picture and loss curves here")
     p.set_defaults(func=_face_artifacts)
+    p = sub.add_parser("train-animation",
+                       help="train the priors, style encoder, animation net and 2D style VAE")
+    p.add_argument("--params", default="artifacts/face/params.npz",
+                   help="the face model's per-frame parameters (artifacts/face/params.npz)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--config", default="cpu", help="preset: tiny, cpu or paper (default cpu)")
+    p.add_argument("--prior-steps", type=int, help="override the preset's prior steps")
+    p.add_argument("--anim-steps", type=int, help="override the preset's animation steps")
+    p.add_argument("--fresh", action="store_true", help="discard the run's checkpoints first")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train_animation)
     return parser
 
 

@@ -16,8 +16,8 @@ regions costs a few milliseconds per frame on 2 cores (``FaceVAE.flops``).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from typing import Any, get_type_hints
 
 
 @dataclass(frozen=True)
@@ -97,10 +97,19 @@ FACE_PRESETS: dict[str, FaceTrainConfig] = {
 
 
 def face_preset(name: str, **overrides: Any) -> FaceTrainConfig:
-    """The preset ``name`` with top-level fields replaced (``steps=100``)."""
-    if name not in FACE_PRESETS:
-        raise KeyError(f"unknown face config {name!r}; choose one of {', '.join(FACE_PRESETS)}")
-    return replace(FACE_PRESETS[name], **overrides)
+    """The face preset ``name`` with top-level fields replaced (``steps=100``)."""
+    return _preset(FACE_PRESETS, "face", name, overrides)
+
+
+def animation_preset(name: str, **overrides: Any) -> AnimationTrainConfig:
+    """The animation preset ``name`` with top-level fields replaced."""
+    return _preset(ANIMATION_PRESETS, "animation", name, overrides)
+
+
+def _preset(presets: dict[str, Any], what: str, name: str, overrides: dict[str, Any]) -> Any:
+    if name not in presets:
+        raise KeyError(f"unknown {what} config {name!r}; choose one of {', '.join(presets)}")
+    return replace(presets[name], **overrides)
 
 
 def to_dict(config: Any) -> dict[str, Any]:
@@ -108,20 +117,146 @@ def to_dict(config: Any) -> dict[str, Any]:
     return asdict(config)
 
 
-def face_config_from_dict(data: dict[str, Any]) -> FaceTrainConfig:
-    """Rebuild a ``FaceTrainConfig`` from ``to_dict`` output (a checkpoint's meta).
+def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild the dataclass ``cls`` (nested dataclasses too) from ``to_dict`` output.
 
     Unknown keys are an error: a checkpoint from another code version must not load silently
-    with fields dropped.
+    with fields dropped. Missing keys take the field's default.
     """
-    data = dict(data)
-    model = _build(FaceVAEConfig, data.pop("model"))
-    return replace(_build(FaceTrainConfig, data), model=model)
-
-
-def _build(cls: type, data: dict[str, Any]) -> Any:
+    hints = get_type_hints(cls)
     names = {f.name for f in fields(cls)}
     unknown = set(data) - names
     if unknown:
         raise ValueError(f"{cls.__name__} has no fields {sorted(unknown)}")
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+    values = {}
+    for k, v in data.items():
+        if is_dataclass(hints[k]):
+            values[k] = config_from_dict(hints[k], v)
+        else:
+            values[k] = tuple(v) if isinstance(v, list) else v
+    return cls(**values)
+
+
+def face_config_from_dict(data: dict[str, Any]) -> FaceTrainConfig:
+    """``config_from_dict`` for the face model's run config (a checkpoint's meta)."""
+    return config_from_dict(FaceTrainConfig, data)
+
+
+# --- The animation model (paper Sec. 4, training/models/{sequence_vae,style_encoder,...}.py) ---
+
+
+@dataclass(frozen=True)
+class SequenceVAEConfig:
+    """A prior's architecture; ``SequenceVAE``'s constructor arguments (with the frame size)."""
+
+    blocks: int = 2
+    """N, encoding/decoding blocks, each pooling time by 2 (paper: eyes 2, pose 4)."""
+    channels: int = 128
+    """Filters of every conv (paper: 128)."""
+    latent: int = 128
+    """Feature size of the latent sequence (paper: 128)."""
+    kernel: int = 3
+    """Conv kernel (paper: 3, padding 1)."""
+
+
+@dataclass(frozen=True)
+class StyleEncoderConfig:
+    """``StyleEncoder``: 1D convs over the 518-d parameter sequence, pooled over time."""
+
+    channels: int = 128
+    """Filters (paper: 128)."""
+    kernel: int = 9
+    """Kernel (paper: 9, padding 4)."""
+    layers: int = 4
+    """Conv layers (not given in the paper)."""
+    style: int = 128
+    """Size of z_style (paper: 128; the bundle schema fixes it)."""
+
+
+@dataclass(frozen=True)
+class AnimationNetConfig:
+    """``AnimationNet``: viseme IDs + z_style -> X_mouth and the priors' latent sequences."""
+
+    channels: int = 128
+    """Filters (paper: 128)."""
+    kernel: int = 9
+    """Kernel (paper: 9, padding 4)."""
+    layers: int = 6
+    """Conv layers before the heads (not given in the paper)."""
+    n_visemes: int = 15
+    """Viseme vocabulary (OVR-15)."""
+    style: int = 128
+    """Size of z_style."""
+    mouth: int = 256
+    """Size of one frame of X_mouth (z_mouth)."""
+    eyes_latent: int = 128
+    """Feature size of Z_eyes (the eye prior's latent)."""
+    pose_latent: int = 128
+    """Feature size of Z_pose (the pose prior's latent)."""
+    eyes_factor: int = 4
+    """Frames per Z_eyes step (2^N of the eye prior)."""
+    pose_factor: int = 16
+    """Frames per Z_pose step (2^N of the pose prior)."""
+
+
+@dataclass(frozen=True)
+class StyleVAE2DConfig:
+    """``StyleVAE2D``: fully connected, two hidden layers (paper: 1024), 128-d <-> 2-d."""
+
+    style: int = 128
+    hidden: int = 1024
+    latent: int = 2
+
+
+@dataclass(frozen=True)
+class AnimationTrainConfig:
+    """One animation-model run: the two priors, then the style encoder and animation net end to
+    end, then the 2D style VAE (paper Sec. 4.3)."""
+
+    eyes_prior: SequenceVAEConfig = field(default_factory=lambda: SequenceVAEConfig(blocks=2))
+    pose_prior: SequenceVAEConfig = field(default_factory=lambda: SequenceVAEConfig(blocks=4))
+    style: StyleEncoderConfig = field(default_factory=StyleEncoderConfig)
+    anim: AnimationNetConfig = field(default_factory=AnimationNetConfig)
+    style2d: StyleVAE2DConfig = field(default_factory=StyleVAE2DConfig)
+    prior_steps: int = 3000
+    """Steps of each prior (paper: ~25k iterations for the whole model)."""
+    anim_steps: int = 6000
+    """Steps of the style encoder + animation net."""
+    style2d_steps: int = 3000
+    batch: int = 32
+    """Sequences per batch (paper: 32)."""
+    lr_prior: float = 1e-3
+    """Adam learning rate of the priors (paper: 1e-3)."""
+    lr_anim: float = 5e-4
+    """Adam learning rate of the animation model (paper: 5e-4)."""
+    lr_style2d: float = 1e-3
+    gamma: float = 0.96
+    """ExponentialLR factor (paper: 0.96), applied every ``decay_every`` steps."""
+    decay_every: int = 250
+    min_s: float = 2.5
+    """Shortest training sequence in seconds (paper: 2.5)."""
+    max_s: float = 10.0
+    """Longest training sequence in seconds (paper: 10)."""
+    w_kl_prior: float = 1e-4
+    """lambda_prior (paper: 1e-4)."""
+    w_kl_style: float = 1e-4
+    """lambda_style (paper: 1e-4)."""
+    w_kl_2d: float = 1e-3
+    """KL weight of the 2D style VAE (not given in the paper)."""
+    checkpoint_every: int = 500
+    seed: int = 0
+
+
+ANIMATION_PRESETS: dict[str, AnimationTrainConfig] = {
+    "paper": AnimationTrainConfig(prior_steps=25000, anim_steps=25000, style2d_steps=10000),
+    "cpu": AnimationTrainConfig(),
+    "tiny": AnimationTrainConfig(
+        eyes_prior=SequenceVAEConfig(blocks=2, channels=16, latent=128),
+        pose_prior=SequenceVAEConfig(blocks=4, channels=16, latent=128),
+        style=StyleEncoderConfig(channels=16, layers=2),
+        anim=AnimationNetConfig(channels=16, layers=2),
+        style2d=StyleVAE2DConfig(hidden=32),
+        prior_steps=4, anim_steps=4, style2d_steps=4, batch=4, min_s=0.5, max_s=1.5,
+        checkpoint_every=2,
+    ),
+}

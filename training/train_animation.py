@@ -1,0 +1,230 @@
+"""Train the animation model (paper Sec. 4) from the face artifacts' per-frame parameters.
+
+Three stages, each its own checkpoint in the run directory (``checkpoints.py``), each resumed
+where it stopped and skipped once done:
+
+1. ``priors``: the eye prior (a ``SequenceVAE`` over z_eyes, N=2) and the pose prior (over T,
+   N=4), loss ``MSE + lambda_prior KL`` on standardized parameters, Adam 1e-3.
+2. ``animation``: the style encoder and the animation net end to end, with the priors frozen:
+   ``MSE(X_mouth) + MSE(Z_eyes) + MSE(Z_pose) + lambda_style KL``, where the Z targets are the
+   priors' encoder means of the true eye and pose sequences; Adam 5e-4.
+3. ``style2d``: the 2D style VAE on the style encoder's means of random training windows.
+
+All stages draw windows of 2.5 to 10 s (one length per batch), batch 32, ExponentialLR 0.96
+every ``decay_every`` steps. The validation frames are never drawn.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from training.checkpoints import has_checkpoint, load_checkpoint, save_checkpoint
+from training.configs import AnimationTrainConfig, config_from_dict, to_dict
+from training.data.param_sequences import SequenceSampler, split_segments
+from training.face_params import POSE, Z_EYES, Z_MOUTH, FaceParams
+from training.models.animation_net import AnimationNet
+from training.models.sequence_vae import SequenceVAE, sequence_kl
+from training.models.style_encoder import StyleEncoder
+from training.models.style_vae_2d import StyleVAE2D
+from training.plots import plot_history
+
+STAGES = ("priors", "animation", "style2d")
+
+
+def build_models(config: AnimationTrainConfig, params: FaceParams) -> dict[str, nn.Module]:
+    """Fresh models (seeded), with the training frames' statistics in their buffers."""
+    torch.manual_seed(config.seed)
+    train, _ = split_segments(params)
+    x = torch.from_numpy(np.concatenate([s.x for s in train]))  # (N, 518)
+    mean, std = x.mean(dim=0), x.std(dim=0)
+    models: dict[str, nn.Module] = {
+        "eyes_prior": SequenceVAE(config.eyes_prior, Z_EYES.stop - Z_EYES.start),
+        "pose_prior": SequenceVAE(config.pose_prior, POSE.stop - POSE.start),
+        "style_encoder": StyleEncoder(config.style, x.shape[1]),
+        "animation_net": AnimationNet(config.anim),
+        "style_vae_2d": StyleVAE2D(config.style2d),
+    }
+    models["eyes_prior"].stats.set(mean[Z_EYES], std[Z_EYES])
+    models["pose_prior"].stats.set(mean[POSE], std[POSE])
+    models["style_encoder"].stats.set(mean, std)
+    models["animation_net"].mouth_stats.set(mean[Z_MOUTH], std[Z_MOUTH])
+    return models
+
+
+class Stage:
+    """One training stage over some of the models: Adam, the step schedule, checkpoints.
+
+    Args:
+        name: the stage (its checkpoint's name).
+        out_dir: the run directory.
+        models: every model of the run (all are saved; ``trained`` are optimized).
+        trained: the names of the models this stage trains.
+        lr, steps: Adam's learning rate and the stage's steps.
+        config: the run config (for the meta and the decay schedule).
+        data_hash: the parameters' data hash.
+    """
+
+    def __init__(self, name: str, out_dir: Path, models: dict[str, nn.Module],
+                 trained: tuple[str, ...], lr: float, steps: int,
+                 config: AnimationTrainConfig, data_hash: str) -> None:
+        self.name, self.out_dir, self.models, self.trained = name, out_dir, models, trained
+        self.steps, self.config, self.data_hash = steps, config, data_hash
+        params = [p for n in trained for p in models[n].parameters()]
+        self.opt = torch.optim.Adam(params, lr=lr)
+        self.sched = torch.optim.lr_scheduler.ExponentialLR(self.opt, config.gamma)
+        self.gen = torch.Generator().manual_seed(config.seed + STAGES.index(name))
+        self.step = 0
+        self.history: dict[str, list[float]] = {"step": []}
+
+    def resume(self) -> bool:
+        """Load this stage's checkpoint if there is one (all models' weights)."""
+        if not has_checkpoint(self.out_dir, self.name):
+            return False
+        weights, meta, state = load_checkpoint(self.out_dir, self.name, train_state=True)
+        if meta["data_hash"] != self.data_hash:
+            raise ValueError(f"{self.out_dir} was trained on other parameters; use --fresh")
+        if config_from_dict(AnimationTrainConfig, meta["config"]) != self.config:
+            raise ValueError(f"{self.out_dir} was trained with another config; use --fresh")
+        load_weights(self.models, weights)
+        self.opt.load_state_dict(state["opt"])
+        self.sched.load_state_dict(state["sched"])
+        self.gen.set_state(state["rng"])
+        self.step, self.history = meta["step"], meta["history"]
+        return True
+
+    def save(self) -> None:
+        weights = {f"{m}.{k}": v for m, mod in self.models.items()
+                   for k, v in mod.state_dict().items()}
+        meta: dict[str, Any] = {"model": "animation", "stage": self.name,
+                                "config": to_dict(self.config), "data_hash": self.data_hash,
+                                "step": self.step, "steps": self.steps, "history": self.history}
+        state = {"opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
+                 "rng": self.gen.get_state()}
+        save_checkpoint(self.out_dir, self.name, weights, meta, train_state=state)
+        plot_history(self.history, self.out_dir / f"losses_{self.name}.png", self.name)
+
+    def run(self, loss_fn: Callable[[torch.Generator], dict[str, torch.Tensor]],
+            *, progress: bool = True, log_every: int = 25) -> None:
+        """Train to ``steps``; ``loss_fn(gen)`` returns the terms, "loss" being their sum."""
+        for n, m in self.models.items():
+            m.train(n in self.trained)
+        bar = tqdm(total=self.steps, initial=self.step, desc=f"animation/{self.name}",
+                   unit="step", disable=not progress, mininterval=5.0, file=sys.stderr)
+        sums: dict[str, float] = {}
+        count = 0
+        while self.step < self.steps:
+            losses = loss_fn(self.gen)
+            self.opt.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            self.opt.step()
+            self.step += 1
+            if self.step % self.config.decay_every == 0:
+                self.sched.step()
+            for k, v in losses.items():
+                value = float(v.detach())
+                if value != value or abs(value) == float("inf"):
+                    raise FloatingPointError(f"{self.name}: {k} = {value} at step {self.step}")
+                sums[k] = sums.get(k, 0.0) + value
+            count += 1
+            bar.update(1)
+            if self.step % log_every == 0 or self.step == self.steps:
+                self.history["step"].append(self.step)
+                for k, v in sums.items():
+                    self.history.setdefault(k, []).append(v / count)
+                bar.set_postfix(loss=f"{sums['loss'] / count:.4f}")
+                sums, count = {}, 0
+            if self.step % self.config.checkpoint_every == 0 or self.step == self.steps:
+                self.save()
+        bar.close()
+        for m in self.models.values():
+            m.eval()
+
+
+def load_weights(models: dict[str, nn.Module], weights: dict[str, torch.Tensor]) -> None:
+    """Load ``{"<model>.<param>": tensor}`` into ``models`` (fp16 artifacts into fp32)."""
+    for name, model in models.items():
+        prefix = f"{name}."
+        model.load_state_dict({k[len(prefix):]: v.float() if v.is_floating_point() else v
+                               for k, v in weights.items() if k.startswith(prefix)})
+
+
+def _mse_std(pred: torch.Tensor, target: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    return ((pred - target) / std).square().mean()
+
+
+def train_animation(
+    params: FaceParams, out: str | Path, config: AnimationTrainConfig, *,
+    fresh: bool = False, progress: bool = True,
+) -> dict[str, nn.Module]:
+    """Run (or resume) the three stages; returns the trained models in eval mode."""
+    out = Path(out)
+    if fresh:
+        for f in out.glob("*.safetensors"):
+            f.unlink()
+        for f in out.glob("*.json"):
+            f.unlink()
+    models = build_models(config, params)
+    train, _ = split_segments(params)
+    sampler = SequenceSampler(train, params.fps, config.min_s, config.max_s)
+    eyes, pose = models["eyes_prior"], models["pose_prior"]
+    enc, anim, s2d = models["style_encoder"], models["animation_net"], models["style_vae_2d"]
+    c = config
+
+    def prior_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
+        x, _ = sampler.batch(c.batch, sampler.length(gen), gen)
+        terms = {}
+        for name, prior, part in (("eyes", eyes, Z_EYES), ("pose", pose, POSE)):
+            target = x[:, :, part]
+            hat, mu, logvar = prior(target, generator=gen)
+            terms[f"{name}_mse"] = _mse_std(hat, target, prior.stats.std)
+            terms[f"{name}_kl"] = sequence_kl(mu, logvar)
+        terms["loss"] = (terms["eyes_mse"] + terms["pose_mse"]
+                         + c.w_kl_prior * (terms["eyes_kl"] + terms["pose_kl"]))
+        return terms
+
+    def anim_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
+        x, vis = sampler.batch(c.batch, sampler.length(gen), gen)
+        with torch.no_grad():
+            z_eyes, _ = eyes.encode(x[:, :, Z_EYES])
+            z_pose, _ = pose.encode(x[:, :, POSE])
+        mu, logvar = enc(x)
+        z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
+        x_mouth, z_eyes_hat, z_pose_hat = anim(vis, z_style)
+        terms = {
+            "mouth_mse": _mse_std(x_mouth, x[:, :, Z_MOUTH], anim.mouth_stats.std),
+            "z_eyes_mse": (z_eyes_hat - z_eyes).square().mean(),
+            "z_pose_mse": (z_pose_hat - z_pose).square().mean(),
+            "style_kl": 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(dim=1).mean(),
+        }
+        terms["loss"] = (terms["mouth_mse"] + terms["z_eyes_mse"] + terms["z_pose_mse"]
+                         + c.w_kl_style * terms["style_kl"])
+        return terms
+
+    def style2d_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
+        x, _ = sampler.batch(c.batch, sampler.length(gen), gen)
+        with torch.no_grad():
+            z_style, _ = enc(x)
+        hat, mu, logvar = s2d(z_style, generator=gen)
+        terms = {"mse": (hat - z_style).square().mean(),
+                 "kl": 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()}
+        terms["loss"] = terms["mse"] + c.w_kl_2d * terms["kl"]
+        return terms
+
+    plan = (
+        ("priors", ("eyes_prior", "pose_prior"), c.lr_prior, c.prior_steps, prior_loss),
+        ("animation", ("style_encoder", "animation_net"), c.lr_anim, c.anim_steps, anim_loss),
+        ("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, style2d_loss),
+    )
+    for name, trained, lr, steps, loss_fn in plan:
+        stage = Stage(name, out, models, trained, lr, steps, c, params.data_hash)
+        stage.resume()
+        stage.run(loss_fn, progress=progress)
+    return models
