@@ -11,6 +11,8 @@ Subcommands:
 * ``avatar train-face --data DIR --out RUN [--config cpu]`` trains (or resumes) the mouth and
   eye VAEs; ``avatar face-artifacts --data DIR --run RUN --out artifacts/face --docs docs/face``
   evaluates them beside baselines and writes the committed artifacts (docs/face.md).
+* ``avatar train-animation --params artifacts/face/params.npz --out RUN`` trains the animation
+  model's three stages (issue 6, in progress: no evaluation or presets yet).
 * ``avatar visemes "Hello world" [--json] [--rate 1.0]`` prints the normalized text, the timed
   phonemes of the duration model and the viseme of each 25 fps frame (docs/text.md).
 * ``avatar tts "Hello" -o hello.wav --timings hello.json [--voice en-us --rate 1.0 --pitch 50]``

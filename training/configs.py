@@ -3,15 +3,15 @@
 
 The face model (paper Sec. 3, ``training/models/face_vae.py``):
 
-| preset | texture scale | encoder channels | params / region | use |
-|---|---|---|---|---|
-| ``paper`` | 1 (the full atlas rectangle) | 64-128-256-256-256 | ~20 M | a GPU |
-| ``cpu`` | 1/2 | 16-32-64-128 | ~2.5 M | the default avatar, trained on 2 cores |
-| ``tiny`` | 1/8 | 8-16 | ~0.3 M | tests: trains in seconds |
+| preset | texture scale | encoder channels | params / region | decoder GFLOP / frame | use |
+|---|---|---|---|---|---|
+| ``paper`` | 1 (the full atlas rectangle) | 64-128-256-256-256 | 11.8-12.1 M | 11.9-12.6 | a GPU |
+| ``cpu`` | 1/2 | 16-32-64-128 | 2.35-2.45 M | 0.23-0.25 | the default avatar |
+| ``tiny`` | 1/8 | 8-16 | 0.1 M | 0.002 | tests: trains in seconds |
 
 The paper gives the losses but not the layer sizes; the ``paper`` preset is our reading of a
 conventional convolutional VAE at the full crop, the ``cpu`` one is sized so that decoding both
-regions costs a few milliseconds per frame on 2 cores (``FaceVAE.flops``).
+regions costs about 8.5 ms per frame on 2 cores (``FaceVAE.decoder_flops``, docs/face.md).
 """
 
 from __future__ import annotations

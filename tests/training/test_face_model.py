@@ -172,14 +172,16 @@ def test_tiny_preset_trains_two_steps_on_the_dataset(synth_tiny, head, tmp_path)
         assert meta["data_hash"] == CaptureDataset(synth_tiny).content_hash
         assert tuple(meta["tex_shape"]) == model.tex_shape
         assert meta["b_owned"] == list(b_owners(head)[region])
+    other = tmp_path / "other"
+    train_face(synth_tiny, other, face_preset("tiny", steps=1), head=head, regions=("mouth",),
+               progress=False)
+    meta_path = other / "mouth" / "last.json"
+    meta = json.loads(meta_path.read_text())
+    meta["data_hash"] = "0" * 64
+    meta_path.write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="other data"):
-        other = tmp_path / "other"
-        train_face(synth_tiny, other, face_preset("tiny", steps=1), head=head, progress=False)
-        meta_path = other / "mouth" / "last.json"
-        meta = json.loads(meta_path.read_text())
-        meta["data_hash"] = "0" * 64
-        meta_path.write_text(json.dumps(meta))
-        train_face(synth_tiny, other, face_preset("tiny", steps=2), head=head, progress=False)
+        train_face(synth_tiny, other, face_preset("tiny", steps=1), head=head,
+                   regions=("mouth",), progress=False)
 
 
 @pytest.mark.gl
