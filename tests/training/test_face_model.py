@@ -233,6 +233,10 @@ def test_artifacts_from_a_tiny_run(synth_tiny, head, tmp_path, capsys) -> None:
         assert (docs / f"losses_{region}.png").is_file()
     params = load_params(out / "params.npz")
     assert params.x["take1"].shape == (75, N_PARAMS)
+    # Re-encoding with the committed (fp16) weights gives the committed parameters.
+    loaded = {r: load_face_model(out, r)[0] for r in ("mouth", "eyes")}
+    again = encode_takes(CaptureDataset(synth_tiny), loaded)["take1"]
+    np.testing.assert_allclose(params.x["take1"], again, rtol=1e-3, atol=1e-3)
     assert (docs / "reconstruction.jpg").stat().st_size > 10_000
     assert (out / "scores.md").read_text().startswith("| region | method |")
 

@@ -89,11 +89,13 @@ def pca_basis(frames: RegionFrames, center: torch.Tensor, k: int) -> torch.Tenso
 
 
 def half_rounded(model: FaceVAE) -> FaceVAE:
-    """A copy of ``model`` whose weights went through fp16 (what an fp16 artifact loads as)."""
+    """A copy of ``model`` whose weights and float buffers (the mean texture) went through
+    fp16: exactly what an fp16 artifact loads as."""
     m = copy.deepcopy(model)
     with torch.no_grad():
-        for p in m.parameters():
-            p.copy_(p.half().float())
+        for t in (*m.parameters(), *m.buffers()):
+            if t.is_floating_point():
+                t.copy_(t.half().float())
     return m.eval()
 
 
