@@ -28,7 +28,12 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from avatar_runtime.render.head import HeadModel
-from training.checkpoints import has_checkpoint, load_checkpoint, save_checkpoint
+from training.checkpoints import (
+    CheckpointError,
+    has_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from training.configs import FaceTrainConfig, face_config_from_dict, to_dict
 from training.data.dataset import CaptureDataset
 from training.data.face_frames import RegionFrames, load_region
@@ -65,10 +70,12 @@ def load_face_model(directory: str | Path, name: str = CHECKPOINT) -> tuple[Face
     """Rebuild a trained region model from its checkpoint; returns (model in eval mode, meta).
     fp16 weights (committed artifacts) load into the fp32 model."""
     weights, meta, _ = load_checkpoint(directory, name)
+    vae = {k.removeprefix("vae."): v.float() for k, v in weights.items() if k.startswith("vae.")}
+    if not vae or "tex_shape" not in meta or "b_owned" not in meta:
+        raise CheckpointError(f"{Path(directory) / name} is not a face-model checkpoint")
     config = face_config_from_dict(meta["config"])
     model = FaceVAE(config.model, tuple(meta["tex_shape"]), tuple(meta["b_owned"]))
-    vae = {k.removeprefix("vae."): v.float() for k, v in weights.items() if k.startswith("vae.")}
-    model.load_state_dict(vae or {k: v.float() for k, v in weights.items()})
+    model.load_state_dict(vae)
     return model.eval(), meta
 
 

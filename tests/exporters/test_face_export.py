@@ -81,3 +81,7 @@ def test_cli_exports_artifacts(tmp_path, capsys) -> None:
     assert exporters_main(["face", "--artifacts", str(tmp_path / "none"), "--out",
                            str(tmp_path / "x")]) == 1
     assert "no checkpoint" in capsys.readouterr().err
+    save_checkpoint(tmp_path / "other", "mouth", {"w": torch.zeros(2)}, {"config": {}})
+    assert exporters_main(["face", "--artifacts", str(tmp_path / "other"), "--out",
+                           str(tmp_path / "x")]) == 1
+    assert "not a face-model checkpoint" in capsys.readouterr().err
