@@ -11,7 +11,8 @@ where it stopped and skipped once done:
 3. ``style2d``: the 2D style VAE on the style encoder's means of random training windows.
 
 All stages draw windows of 2.5 to 10 s (one length per batch), batch 32, ExponentialLR 0.96
-every ``decay_every`` steps. The validation frames are never drawn.
+every ``decay_every`` steps, forward passes under bf16 autocast (losses in fp32). The validation
+frames are never drawn; the Z targets come from the fp32 prior encoders.
 """
 
 from __future__ import annotations
@@ -178,14 +179,18 @@ def train_animation(
     enc, anim, s2d = models["style_encoder"], models["animation_net"], models["style_vae_2d"]
     c = config
 
+    def autocast():
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.autocast_bf16)
+
     def prior_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
         x, _ = sampler.batch(c.batch, sampler.length(gen), gen)
         terms = {}
         for name, prior, part in (("eyes", eyes, Z_EYES), ("pose", pose, POSE)):
             target = x[:, :, part]
-            hat, mu, logvar = prior(target, generator=gen)
-            terms[f"{name}_mse"] = _mse_std(hat, target, prior.stats.std)
-            terms[f"{name}_kl"] = sequence_kl(mu, logvar)
+            with autocast():
+                hat, mu, logvar = prior(target, generator=gen)
+            terms[f"{name}_mse"] = _mse_std(hat.float(), target, prior.stats.std)
+            terms[f"{name}_kl"] = sequence_kl(mu.float(), logvar.float())
         terms["loss"] = (terms["eyes_mse"] + terms["pose_mse"]
                          + c.w_kl_prior * (terms["eyes_kl"] + terms["pose_kl"]))
         return terms
@@ -195,13 +200,15 @@ def train_animation(
         with torch.no_grad():
             z_eyes, _ = eyes.encode(x[:, :, Z_EYES])
             z_pose, _ = pose.encode(x[:, :, POSE])
-        mu, logvar = enc(x)
-        z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
-        x_mouth, z_eyes_hat, z_pose_hat = anim(vis, z_style)
+        with autocast():
+            mu, logvar = enc(x)
+            mu, logvar = mu.float(), logvar.float()
+            z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
+            x_mouth, z_eyes_hat, z_pose_hat = anim(vis, z_style)
         terms = {
-            "mouth_mse": _mse_std(x_mouth, x[:, :, Z_MOUTH], anim.mouth_stats.std),
-            "z_eyes_mse": (z_eyes_hat - z_eyes).square().mean(),
-            "z_pose_mse": (z_pose_hat - z_pose).square().mean(),
+            "mouth_mse": _mse_std(x_mouth.float(), x[:, :, Z_MOUTH], anim.mouth_stats.std),
+            "z_eyes_mse": (z_eyes_hat.float() - z_eyes).square().mean(),
+            "z_pose_mse": (z_pose_hat.float() - z_pose).square().mean(),
             "style_kl": 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(dim=1).mean(),
         }
         terms["loss"] = (terms["mouth_mse"] + terms["z_eyes_mse"] + terms["z_pose_mse"]

@@ -120,3 +120,13 @@ def test_export_parity_of_the_runtime_parts(tmp_path) -> None:
     np.testing.assert_allclose(got["x_mouth"][:, :37], ref[0].numpy(), atol=1e-4)
     np.testing.assert_allclose(got["Z_eyes"][:, :10], ref[1].numpy(), atol=1e-4)
     np.testing.assert_allclose(got["Z_pose"], ref[2].numpy(), atol=1e-4)
+
+
+def test_bf16_autocast_path_trains(tmp_path) -> None:
+    from dataclasses import replace
+
+    config = replace(TINY, autocast_bf16=True, prior_steps=2, anim_steps=2, style2d_steps=2)
+    models = train_animation(fake_params(), tmp_path, config, progress=False)
+    for stage in STAGES:
+        assert (tmp_path / f"{stage}.json").is_file()
+    assert all(torch.isfinite(p).all() for m in models.values() for p in m.parameters())
