@@ -289,7 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train-face", help="train the mouth and eye VAEs (resumes a run)")
     p.add_argument("--data", required=True, help="capture dataset directory")
     p.add_argument("--out", required=True, help="run directory (one folder per region)")
-    p.add_argument("--config", default="cpu", help="preset: tiny, cpu or paper (default cpu)")
+    p.add_argument("--config", default="cpu", choices=("tiny", "cpu", "paper"),
+                   help="preset (default cpu; training/configs.py)")
     p.add_argument("--steps", type=int, help="override the preset's steps per region")
     p.add_argument("--region", choices=("mouth", "eyes", "both"), default="both")
     p.add_argument("--head", help="mesh.npz of the head (default: the synthetic actor's)")
@@ -308,7 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default="artifacts/face/params.npz",
                    help="the face model's per-frame parameters (artifacts/face/params.npz)")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--config", default="cpu", help="preset: tiny, cpu or paper (default cpu)")
+    p.add_argument("--config", default="cpu", choices=("tiny", "cpu", "paper"),
+                   help="preset (default cpu; training/configs.py)")
     p.add_argument("--prior-steps", type=int, help="override the preset's prior steps")
     p.add_argument("--anim-steps", type=int, help="override the preset's animation steps")
     p.add_argument("--fresh", action="store_true", help="discard the run's checkpoints first")

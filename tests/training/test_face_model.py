@@ -250,3 +250,16 @@ def test_cli_refuses_a_foreign_dataset_without_a_head(tmp_path, capsys) -> None:
     (tmp_path / "cameras.json").write_text("{}")
     assert main(["train-face", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 1
     assert "pass --head mesh.npz" in capsys.readouterr().err
+
+
+def test_cli_presets_are_the_registry() -> None:
+    from training.cli import build_parser
+    from training.configs import ANIMATION_PRESETS
+
+    parser = build_parser()
+    for command, presets in (("train-face", FACE_PRESETS), ("train-animation", ANIMATION_PRESETS)):
+        action = next(a for a in parser._subparsers._group_actions[0].choices[command]._actions
+                      if a.dest == "config")
+        assert set(action.choices) == set(presets)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train-face", "--data", "d", "--out", "o", "--config", "huge"])
