@@ -53,7 +53,8 @@ def export_animation(
         wrapper = PriorDecoderExport(prior)
         axes = {z_name: {0: "B", 1: "Tz"}, out_name: {0: "B", 1: "T"}}
         path = _export(wrapper, [torch.zeros(1, 2, prior.config.latent)], out_dir, role,
-                       ([z_name], [out_name]), axes, {**meta, "frames_per_step": str(prior.factor)})
+                       ([z_name], [out_name]), axes, {**meta, "frames_per_step": str(prior.factor),
+                        "context_steps": str(prior.decoder_context)})
         report = check_parity(wrapper, path, input_names=[z_name], output_names=[out_name],
                               sizes={"Tz": 5})
         results[role.value] = (path, report)
@@ -67,8 +68,12 @@ def export_animation(
     axes = {"visemes": {0: "B", 1: "T"}, "z_style": {0: "B"}, "x_mouth": {0: "B", 1: "T"},
             "Z_eyes": {0: "B", 1: "T_eyes"}, "Z_pose": {0: "B", 1: "T_pose"}}
     example = [torch.zeros(1, 32, dtype=torch.int64), torch.zeros(1, 128)]
+    anim = models["animation_net"]
+    fields = {"length_multiple": anim.config.pose_factor, "receptive_field": anim.receptive_field,
+              "head_reach": anim.head_reach, "eyes_factor": anim.config.eyes_factor,
+              "pose_factor": anim.config.pose_factor}
     path = _export(net, example, out_dir, Role.ANIMATION_NET, names, axes,
-                   {**meta, "length_multiple": "16"})
+                   {**meta, **{k: str(v) for k, v in fields.items()}})
     results[Role.ANIMATION_NET.value] = (path, _animation_parity(net, path))
     return results
 

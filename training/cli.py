@@ -242,6 +242,8 @@ def _train_animation(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in (("prior_steps", args.prior_steps),
                                    ("anim_steps", args.anim_steps)) if v is not None}
+    if args.no_style:
+        overrides["use_style"] = False
     try:
         params = load_params(args.params)
         train_animation(params, args.out, animation_preset(args.config, **overrides),
@@ -313,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preset (default cpu; training/configs.py)")
     p.add_argument("--prior-steps", type=int, help="override the preset's prior steps")
     p.add_argument("--anim-steps", type=int, help="override the preset's animation steps")
+    p.add_argument("--no-style", action="store_true",
+                   help="the ablation without the style encoder (z_style = 0)")
     p.add_argument("--fresh", action="store_true", help="discard the run's checkpoints first")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train_animation)

@@ -248,6 +248,9 @@ class AnimationTrainConfig:
     autocast_bf16: bool = True
     """bf16 autocast on the CPU (AMX): the animation stage's step at 250 frames, batch 32, goes
     from 0.64 s to 0.23 s here."""
+    use_style: bool = True
+    """False: the paper's ablation without the style encoder (the animation net gets z_style = 0
+    and no style2d stage runs)."""
 
 
 ANIMATION_PRESETS: dict[str, AnimationTrainConfig] = {

@@ -39,6 +39,20 @@ from training.plots import plot_history
 
 STAGES = ("priors", "animation", "style2d")
 
+_PRIOR_FIELDS = ("eyes_prior", "pose_prior", "prior_steps", "batch", "lr_prior", "gamma",
+                 "decay_every", "min_s", "max_s", "w_kl_prior", "seed", "autocast_bf16")
+STAGE_FIELDS: dict[str, tuple[str, ...]] = {
+    "priors": _PRIOR_FIELDS,
+    "animation": _PRIOR_FIELDS + ("style", "anim", "anim_steps", "lr_anim", "w_kl_style",
+                                  "use_style"),
+    "style2d": _PRIOR_FIELDS + ("style", "anim", "anim_steps", "lr_anim", "w_kl_style",
+                                "use_style", "style2d", "style2d_steps", "lr_style2d",
+                                "w_kl_2d"),
+}
+"""The config fields each stage's result depends on: a finished stage is reused by a run whose
+config differs elsewhere (the no-style ablation starts from the main run's priors), and the
+checkpoint interval never matters."""
+
 
 def build_models(config: AnimationTrainConfig, params: FaceParams) -> dict[str, nn.Module]:
     """Fresh models (seeded), with the training frames' statistics in their buffers."""
@@ -92,8 +106,12 @@ class Stage:
         weights, meta, state = load_checkpoint(self.out_dir, self.name, train_state=True)
         if meta["data_hash"] != self.data_hash:
             raise ValueError(f"{self.out_dir} was trained on other parameters; use --fresh")
-        if config_from_dict(AnimationTrainConfig, meta["config"]) != self.config:
-            raise ValueError(f"{self.out_dir} was trained with another config; use --fresh")
+        saved = config_from_dict(AnimationTrainConfig, meta["config"])
+        changed = [f for f in STAGE_FIELDS[self.name]
+                   if getattr(saved, f) != getattr(self.config, f)]
+        if changed:
+            raise ValueError(f"{self.out_dir}: stage {self.name} was trained with another "
+                             f"{', '.join(changed)}; use --fresh")
         load_weights(self.models, weights)
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
@@ -201,18 +219,22 @@ def train_animation(
             z_eyes, _ = eyes.encode(x[:, :, Z_EYES])
             z_pose, _ = pose.encode(x[:, :, POSE])
         with autocast():
-            mu, logvar = enc(x)
-            mu, logvar = mu.float(), logvar.float()
-            z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
+            if c.use_style:
+                mu, logvar = enc(x)
+                mu, logvar = mu.float(), logvar.float()
+                z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
+            else:
+                z_style = torch.zeros(x.shape[0], c.style.style)
             x_mouth, z_eyes_hat, z_pose_hat = anim(vis, z_style)
         terms = {
             "mouth_mse": _mse_std(x_mouth.float(), x[:, :, Z_MOUTH], anim.mouth_stats.std),
             "z_eyes_mse": (z_eyes_hat.float() - z_eyes).square().mean(),
             "z_pose_mse": (z_pose_hat.float() - z_pose).square().mean(),
-            "style_kl": 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(dim=1).mean(),
         }
-        terms["loss"] = (terms["mouth_mse"] + terms["z_eyes_mse"] + terms["z_pose_mse"]
-                         + c.w_kl_style * terms["style_kl"])
+        terms["loss"] = terms["mouth_mse"] + terms["z_eyes_mse"] + terms["z_pose_mse"]
+        if c.use_style:
+            terms["style_kl"] = 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(1).mean()
+            terms["loss"] = terms["loss"] + c.w_kl_style * terms["style_kl"]
         return terms
 
     def style2d_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -225,11 +247,13 @@ def train_animation(
         terms["loss"] = terms["mse"] + c.w_kl_2d * terms["kl"]
         return terms
 
-    plan = (
+    anim_trained = ("style_encoder", "animation_net") if c.use_style else ("animation_net",)
+    plan = [
         ("priors", ("eyes_prior", "pose_prior"), c.lr_prior, c.prior_steps, prior_loss),
-        ("animation", ("style_encoder", "animation_net"), c.lr_anim, c.anim_steps, anim_loss),
-        ("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, style2d_loss),
-    )
+        ("animation", anim_trained, c.lr_anim, c.anim_steps, anim_loss),
+    ]
+    if c.use_style:
+        plan.append(("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, style2d_loss))
     for name, trained, lr, steps, loss_fn in plan:
         stage = Stage(name, out, models, trained, lr, steps, c, params.data_hash)
         stage.resume()

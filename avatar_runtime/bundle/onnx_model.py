@@ -164,6 +164,12 @@ class OnnxModel:
             self.check_against(spec)
 
     @property
+    def metadata(self) -> dict[str, str]:
+        """The model's ``metadata_props`` (what the exporter wrote: role, commit, receptive
+        fields, ...)."""
+        return dict(self.session.get_modelmeta().custom_metadata_map)
+
+    @property
     def providers(self) -> list[str]:
         """The providers the session actually runs on, in priority order."""
         return list(self.session.get_providers())

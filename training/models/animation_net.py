@@ -39,15 +39,22 @@ class AnimationNet(nn.Module):
             layers += [nn.Conv1d(2 * c if i == 0 else c, c, k, padding=k // 2), nn.LeakyReLU(0.2)]
         self.convs = nn.Sequential(*layers)
         self.mouth = nn.Conv1d(c, config.mouth, 1)
+        kh = 2 * self.head_reach + 1
         self.eyes = nn.Sequential(nn.AvgPool1d(config.eyes_factor),
-                                  nn.Conv1d(c, config.eyes_latent, 3, padding=1))
+                                  nn.Conv1d(c, config.eyes_latent, kh, padding=self.head_reach))
         self.pose = nn.Sequential(nn.AvgPool1d(config.pose_factor),
-                                  nn.Conv1d(c, config.pose_latent, 3, padding=1))
+                                  nn.Conv1d(c, config.pose_latent, kh, padding=self.head_reach))
         self.mouth_stats = Standardize(config.mouth)  # X_mouth: predicted standardized
+
+    head_reach = 1
+    """Pooled steps each side that the Z_eyes / Z_pose heads' convolution (kernel 3) reads."""
 
     @property
     def receptive_field(self) -> int:
-        """Frames of input that one output frame of X_mouth depends on, each side."""
+        """Frames of input that one feature frame (and so one X_mouth frame) depends on, each
+        side: ``layers * (kernel // 2)`` (24 for the cpu preset). A Z_eyes step also reads the
+        feature frames of its neighbours (``head_reach``): 24 + 4 + 4 frames each side of its
+        block; a Z_pose step 24 + 16 + 16."""
         return self.config.layers * (self.config.kernel // 2)
 
     def forward(

@@ -57,6 +57,15 @@ class SequenceVAE(nn.Module):
         """Frames per latent step, 2^N."""
         return 2**self.config.blocks
 
+    @property
+    def decoder_context(self) -> int:
+        """Latent steps each side that one decoded frame depends on: the decoder's convs reach
+        ``kernel // 2`` steps at each of its N + 2 rates, ``2 (kernel // 2) 2^N`` frames in all,
+        plus one step for where the frame sits inside its own step. The runtime's chunked
+        inference decodes this much context around a chunk."""
+        reach = 2 * (self.config.kernel // 2) * self.factor
+        return math.ceil(reach / self.factor) + 1
+
     def latent_length(self, frames: int) -> int:
         """Latent steps for ``frames`` frames (the padded length / 2^N)."""
         return math.ceil(frames / self.factor)
