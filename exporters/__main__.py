@@ -4,6 +4,10 @@
   decoders of the face-model artifacts (``training/face_artifacts.py``) to
   ``DIR/face_{mouth,eyes}_decoder.onnx`` and prints each parity check's max abs error.
 
+* ``python -m exporters animation --artifacts artifacts/animation --out DIR`` exports the
+  animation net, both prior decoders and the 2D style decoder (``exporters/animation.py``) to
+  ``DIR/<role>.onnx``, with their receptive fields in the metadata, and prints each parity check.
+
 The bundle builder (``avatar export``) comes with the runtime issue.
 """
 
@@ -26,10 +30,25 @@ def _face(args: argparse.Namespace) -> int:
         path, report = export_face_decoder(
             model, region, args.out, data_hash=meta.get("data_hash", "unknown")
         )
-        size_mb = path.stat().st_size / 1e6
-        print(f"{path}: {size_mb:.1f} MB, parity max abs error {report.max_abs_error:.2e} "
-              f"(tolerance {report.atol:g}; per output "
-              + ", ".join(f"{k} {v:.2e}" for k, v in report.per_output.items()) + ")")
+        _print_report(path, report)
+    return 0
+
+
+def _print_report(path: Path, report) -> None:
+    size_mb = path.stat().st_size / 1e6
+    print(f"{path}: {size_mb:.1f} MB, parity max abs error {report.max_abs_error:.2e} "
+          f"(tolerance {report.atol:g}; per output "
+          + ", ".join(f"{k} {v:.2e}" for k, v in report.per_output.items()) + ")")
+
+
+def _animation(args: argparse.Namespace) -> int:
+    from exporters.animation import export_animation
+    from training.animation_infer import load_animation_models
+
+    models, meta = load_animation_models(args.artifacts, "animation")
+    for path, report in export_animation(models, args.out,
+                                         data_hash=meta.get("data_hash", "unknown")).values():
+        _print_report(path, report)
     return 0
 
 
@@ -42,6 +61,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="folder with mouth/eyes .safetensors + .json (default artifacts/face)")
     p.add_argument("--out", type=Path, required=True, help="where the .onnx files go")
     p.set_defaults(func=_face)
+    p = sub.add_parser("animation", help="export the animation models to ONNX, with parity")
+    p.add_argument("--artifacts", type=Path, default=Path("artifacts/animation"),
+                   help="folder with animation.safetensors + .json (default artifacts/animation)")
+    p.add_argument("--out", type=Path, required=True, help="where the .onnx files go")
+    p.set_defaults(func=_animation)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -11,8 +11,10 @@ Subcommands:
 * ``avatar train-face --data DIR --out RUN [--config cpu]`` trains (or resumes) the mouth and
   eye VAEs; ``avatar face-artifacts --data DIR --run RUN --out artifacts/face --docs docs/face``
   evaluates them beside baselines and writes the committed artifacts (docs/face.md).
-* ``avatar train-animation --params artifacts/face/params.npz --out RUN`` trains the animation
-  model's three stages (issue 6, in progress: no evaluation or presets yet).
+* ``avatar train-animation --out RUN [--no-style]`` trains (or resumes) the animation model's
+  three stages from ``artifacts/face/params.npz``; ``avatar animation-artifacts --run RUN
+  --ablation RUN_NO_STYLE --data DIR`` evaluates it and writes ``artifacts/animation`` (weights,
+  presets, style map; docs/animation.md).
 * ``avatar visemes "Hello world" [--json] [--rate 1.0]`` prints the normalized text, the timed
   phonemes of the duration model and the viseme of each 25 fps frame (docs/text.md).
 * ``avatar tts "Hello" -o hello.wav --timings hello.json [--voice en-us --rate 1.0 --pitch 50]``
@@ -246,11 +248,41 @@ def _train_animation(args: argparse.Namespace) -> int:
         overrides["use_style"] = False
     try:
         params = load_params(args.params)
+        if args.extra:
+            from training.face_params import merge_params
+
+            params = merge_params(params, load_params(args.extra))
         train_animation(params, args.out, animation_preset(args.config, **overrides),
                         fresh=args.fresh, progress=not args.no_progress)
     except (ValueError, OSError) as exc:
         raise AvatarError(str(exc)) from exc
     print(f"animation model trained; checkpoints and loss curves in {args.out}")
+    return 0
+
+
+def _perform(args: argparse.Namespace) -> int:
+    from training.performances import write_performances
+
+    try:
+        path = write_performances(args.out, args.face, (args.frames,) * args.takes, args.seed,
+                                  progress=not args.no_progress)
+    except (ValueError, OSError) as exc:
+        raise AvatarError(str(exc)) from exc
+    print(f"wrote {args.takes} takes of {args.frames} frames to {path}")
+    return 0
+
+
+def _animation_artifacts(args: argparse.Namespace) -> int:
+    from training.animation_artifacts import write_animation_artifacts
+    from training.evaluate.animation_eval import format_table
+
+    try:
+        result = write_animation_artifacts(args.run, args.ablation, args.data, args.out,
+                                           docs=args.docs, face=args.face)
+    except (ValueError, OSError) as exc:
+        raise AvatarError(str(exc)) from exc
+    print(format_table(result))
+    print(f"wrote {args.out}" + (f" and pictures in {args.docs}" if args.docs else ""))
     return 0
 
 
@@ -315,11 +347,34 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preset (default cpu; training/configs.py)")
     p.add_argument("--prior-steps", type=int, help="override the preset's prior steps")
     p.add_argument("--anim-steps", type=int, help="override the preset's animation steps")
+    p.add_argument("--extra", help="more training takes: an 'avatar perform' file")
     p.add_argument("--no-style", action="store_true",
                    help="the ablation without the style encoder (z_style = 0)")
     p.add_argument("--fresh", action="store_true", help="discard the run's checkpoints first")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train_animation)
+    p = sub.add_parser("perform", help="more synthetic performances, encoded by the face model, "
+                       "as extra animation training takes")
+    p.add_argument("--face", default="artifacts/face", help="face artifacts (artifacts/face)")
+    p.add_argument("--takes", type=int, default=16, help="takes (default 16)")
+    p.add_argument("--frames", type=int, default=1600, help="frames per take (default 1600)")
+    p.add_argument("--seed", type=int, default=2027, help="seed (default 2027; the cpu "
+                   "dataset's is 2026)")
+    p.add_argument("--out", required=True, help="the .npz to write")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_perform)
+    p = sub.add_parser("animation-artifacts",
+                       help="evaluate animation runs; write weights, presets and the style map")
+    p.add_argument("--run", required=True, help="the train-animation run directory")
+    p.add_argument("--ablation", required=True,
+                   help="the no-style run (train-animation --no-style, from the run's priors)")
+    p.add_argument("--data", required=True,
+                   help="the capture dataset (its style labels, read by evaluation only)")
+    p.add_argument("--face", default="artifacts/face", help="face artifacts (artifacts/face)")
+    p.add_argument("--out", default="artifacts/animation",
+                   help="artifact folder (artifacts/animation)")
+    p.add_argument("--docs", help="also write the style map, 2D plot and loss curves here")
+    p.set_defaults(func=_animation_artifacts)
     return parser
 
 

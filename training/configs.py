@@ -197,6 +197,9 @@ class AnimationNetConfig:
     """Frames per Z_eyes step (2^N of the eye prior)."""
     pose_factor: int = 16
     """Frames per Z_pose step (2^N of the pose prior)."""
+    dropout: float = 0.0
+    """Dropout after every conv while training (not in the paper; the cpu preset's few minutes
+    of performance need it: see docs/animation.md)."""
 
 
 @dataclass(frozen=True)
@@ -255,7 +258,7 @@ class AnimationTrainConfig:
 
 ANIMATION_PRESETS: dict[str, AnimationTrainConfig] = {
     "paper": AnimationTrainConfig(prior_steps=25000, anim_steps=25000, style2d_steps=10000),
-    "cpu": AnimationTrainConfig(),
+    "cpu": AnimationTrainConfig(anim=AnimationNetConfig(dropout=0.2)),
     "tiny": AnimationTrainConfig(
         eyes_prior=SequenceVAEConfig(blocks=2, channels=16, latent=128),
         pose_prior=SequenceVAEConfig(blocks=4, channels=16, latent=128),

@@ -12,6 +12,7 @@ animation loss is an MSE, so 3 significant digits are far below its noise floor)
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -109,3 +110,20 @@ def load_params(path: str | Path) -> FaceParams:
             fps=int(f["fps"]),
             data_hash=str(f["data_hash"]),
         )
+
+
+def merge_params(base: FaceParams, extra: FaceParams) -> FaceParams:
+    """``base`` plus the takes of ``extra`` (more training frames; ``base`` keeps its validation
+    range); the data hash covers both.
+
+    Raises:
+        ValueError: a take name is in both, or the frame rates differ.
+    """
+    clash = sorted(set(base.x) & set(extra.x))
+    if clash:
+        raise ValueError(f"takes {clash} are in both parameter files")
+    if base.fps != extra.fps:
+        raise ValueError(f"parameter files at {base.fps} and {extra.fps} fps cannot be merged")
+    digest = hashlib.sha256(f"{base.data_hash}+{extra.data_hash}".encode()).hexdigest()
+    return FaceParams({**base.x, **extra.x}, {**base.visemes, **extra.visemes}, base.validation,
+                      base.fps, digest)

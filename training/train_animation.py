@@ -27,14 +27,12 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from training.animation_infer import models_for
 from training.checkpoints import has_checkpoint, load_checkpoint, save_checkpoint
 from training.configs import AnimationTrainConfig, config_from_dict, to_dict
 from training.data.param_sequences import SequenceSampler, split_segments
 from training.face_params import POSE, Z_EYES, Z_MOUTH, FaceParams
-from training.models.animation_net import AnimationNet
-from training.models.sequence_vae import SequenceVAE, sequence_kl
-from training.models.style_encoder import StyleEncoder
-from training.models.style_vae_2d import StyleVAE2D
+from training.models.sequence_vae import sequence_kl
 from training.plots import plot_history
 
 STAGES = ("priors", "animation", "style2d")
@@ -53,6 +51,14 @@ STAGE_FIELDS: dict[str, tuple[str, ...]] = {
 config differs elsewhere (the no-style ablation starts from the main run's priors), and the
 checkpoint interval never matters."""
 
+STAGE_MODELS: dict[str, tuple[str, ...]] = {
+    "priors": ("eyes_prior", "pose_prior"),
+    "animation": ("eyes_prior", "pose_prior", "style_encoder", "animation_net"),
+    "style2d": ("eyes_prior", "pose_prior", "style_encoder", "animation_net", "style_vae_2d"),
+}
+"""The models a stage's checkpoint restores: those it and the stages before it trained (the
+others keep their seeded initial weights, which is what they held when the stage ran)."""
+
 
 def build_models(config: AnimationTrainConfig, params: FaceParams) -> dict[str, nn.Module]:
     """Fresh models (seeded), with the training frames' statistics in their buffers."""
@@ -60,13 +66,7 @@ def build_models(config: AnimationTrainConfig, params: FaceParams) -> dict[str, 
     train, _ = split_segments(params)
     x = torch.from_numpy(np.concatenate([s.x for s in train]))  # (N, 518)
     mean, std = x.mean(dim=0), x.std(dim=0)
-    models: dict[str, nn.Module] = {
-        "eyes_prior": SequenceVAE(config.eyes_prior, Z_EYES.stop - Z_EYES.start),
-        "pose_prior": SequenceVAE(config.pose_prior, POSE.stop - POSE.start),
-        "style_encoder": StyleEncoder(config.style, x.shape[1]),
-        "animation_net": AnimationNet(config.anim),
-        "style_vae_2d": StyleVAE2D(config.style2d),
-    }
+    models = models_for(config)
     models["eyes_prior"].stats.set(mean[Z_EYES], std[Z_EYES])
     models["pose_prior"].stats.set(mean[POSE], std[POSE])
     models["style_encoder"].stats.set(mean, std)
@@ -112,7 +112,7 @@ class Stage:
         if changed:
             raise ValueError(f"{self.out_dir}: stage {self.name} was trained with another "
                              f"{', '.join(changed)}; use --fresh")
-        load_weights(self.models, weights)
+        load_weights({n: self.models[n] for n in STAGE_MODELS[self.name]}, weights)
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
         self.gen.set_state(state["rng"])
@@ -130,9 +130,25 @@ class Stage:
         save_checkpoint(self.out_dir, self.name, weights, meta, train_state=state)
         plot_history(self.history, self.out_dir / f"losses_{self.name}.png", self.name)
 
+    def validate(self, val_fn: Callable[[], dict[str, torch.Tensor]] | None) -> None:
+        """Log ``val_fn()``'s terms as ``val_<term>`` (models in eval mode, no gradients)."""
+        if val_fn is None:
+            return
+        for m in self.models.values():
+            m.eval()
+        with torch.no_grad():
+            terms = val_fn()
+        self.history.setdefault("val_step", []).append(self.step)
+        for k, v in terms.items():
+            self.history.setdefault(f"val_{k}", []).append(float(v))
+        for n, m in self.models.items():
+            m.train(n in self.trained)
+
     def run(self, loss_fn: Callable[[torch.Generator], dict[str, torch.Tensor]],
+            val_fn: Callable[[], dict[str, torch.Tensor]] | None = None,
             *, progress: bool = True, log_every: int = 25) -> None:
-        """Train to ``steps``; ``loss_fn(gen)`` returns the terms, "loss" being their sum."""
+        """Train to ``steps``; ``loss_fn(gen)`` returns the terms, "loss" being their sum;
+        ``val_fn()`` the validation terms, logged at every checkpoint."""
         for n, m in self.models.items():
             m.train(n in self.trained)
         bar = tqdm(total=self.steps, initial=self.step, desc=f"animation/{self.name}",
@@ -161,6 +177,7 @@ class Stage:
                 bar.set_postfix(loss=f"{sums['loss'] / count:.4f}")
                 sums, count = {}, 0
             if self.step % self.config.checkpoint_every == 0 or self.step == self.steps:
+                self.validate(val_fn)
                 self.save()
         bar.close()
         for m in self.models.values():
@@ -173,6 +190,20 @@ def load_weights(models: dict[str, nn.Module], weights: dict[str, torch.Tensor])
         prefix = f"{name}."
         model.load_state_dict({k[len(prefix):]: v.float() if v.is_floating_point() else v
                                for k, v in weights.items() if k.startswith(prefix)})
+
+
+def _validation_windows(val: list, longest: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """The validation frames as consecutive windows of 100 frames (or the longest training
+    length, if shorter), batched; (None, None) without validation frames."""
+    size = min(100, longest)
+    xs, vs = [], []
+    for seg in val:
+        for a in range(0, len(seg.x) - size + 1, size):
+            xs.append(seg.x[a:a + size])
+            vs.append(seg.visemes[a:a + size])
+    if not xs:
+        return None, None
+    return torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(vs))
 
 
 def _mse_std(pred: torch.Tensor, target: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
@@ -191,8 +222,9 @@ def train_animation(
         for f in out.glob("*.json"):
             f.unlink()
     models = build_models(config, params)
-    train, _ = split_segments(params)
+    train, val = split_segments(params)
     sampler = SequenceSampler(train, params.fps, config.min_s, config.max_s)
+    val_x, val_vis = _validation_windows(val, sampler.max_frames)
     eyes, pose = models["eyes_prior"], models["pose_prior"]
     enc, anim, s2d = models["style_encoder"], models["animation_net"], models["style_vae_2d"]
     c = config
@@ -200,21 +232,21 @@ def train_animation(
     def autocast():
         return torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.autocast_bf16)
 
-    def prior_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
-        x, _ = sampler.batch(c.batch, sampler.length(gen), gen)
+    def prior_loss(gen: torch.Generator, batch: tuple | None = None) -> dict[str, torch.Tensor]:
+        x, _ = batch if batch is not None else sampler.batch(c.batch, sampler.length(gen), gen)
         terms = {}
         for name, prior, part in (("eyes", eyes, Z_EYES), ("pose", pose, POSE)):
             target = x[:, :, part]
             with autocast():
-                hat, mu, logvar = prior(target, generator=gen)
+                hat, mu, logvar = prior(target, sample=batch is None, generator=gen)
             terms[f"{name}_mse"] = _mse_std(hat.float(), target, prior.stats.std)
             terms[f"{name}_kl"] = sequence_kl(mu.float(), logvar.float())
         terms["loss"] = (terms["eyes_mse"] + terms["pose_mse"]
                          + c.w_kl_prior * (terms["eyes_kl"] + terms["pose_kl"]))
         return terms
 
-    def anim_loss(gen: torch.Generator) -> dict[str, torch.Tensor]:
-        x, vis = sampler.batch(c.batch, sampler.length(gen), gen)
+    def anim_loss(gen: torch.Generator, batch: tuple | None = None) -> dict[str, torch.Tensor]:
+        x, vis = batch if batch is not None else sampler.batch(c.batch, sampler.length(gen), gen)
         with torch.no_grad():
             z_eyes, _ = eyes.encode(x[:, :, Z_EYES])
             z_pose, _ = pose.encode(x[:, :, POSE])
@@ -222,7 +254,9 @@ def train_animation(
             if c.use_style:
                 mu, logvar = enc(x)
                 mu, logvar = mu.float(), logvar.float()
-                z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
+                z_style = mu
+                if batch is None:  # training samples z_style; validation takes the mean
+                    z_style = mu + torch.randn(mu.shape, generator=gen) * torch.exp(0.5 * logvar)
             else:
                 z_style = torch.zeros(x.shape[0], c.style.style)
             x_mouth, z_eyes_hat, z_pose_hat = anim(vis, z_style)
@@ -247,15 +281,24 @@ def train_animation(
         terms["loss"] = terms["mse"] + c.w_kl_2d * terms["kl"]
         return terms
 
+    def on_validation(loss_fn):
+        if val_x is None:
+            return None
+        gen = torch.Generator().manual_seed(0)
+        return lambda: loss_fn(gen, (val_x, val_vis))
+
     anim_trained = ("style_encoder", "animation_net") if c.use_style else ("animation_net",)
     plan = [
-        ("priors", ("eyes_prior", "pose_prior"), c.lr_prior, c.prior_steps, prior_loss),
-        ("animation", anim_trained, c.lr_anim, c.anim_steps, anim_loss),
+        ("priors", ("eyes_prior", "pose_prior"), c.lr_prior, c.prior_steps, prior_loss,
+         on_validation(prior_loss)),
+        ("animation", anim_trained, c.lr_anim, c.anim_steps, anim_loss,
+         on_validation(anim_loss)),
     ]
     if c.use_style:
-        plan.append(("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, style2d_loss))
-    for name, trained, lr, steps, loss_fn in plan:
+        plan.append(("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, style2d_loss,
+                     None))
+    for name, trained, lr, steps, loss_fn, val_fn in plan:
         stage = Stage(name, out, models, trained, lr, steps, c, params.data_hash)
         stage.resume()
-        stage.run(loss_fn, progress=progress)
+        stage.run(loss_fn, val_fn, progress=progress)
     return models

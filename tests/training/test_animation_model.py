@@ -1,12 +1,16 @@
-"""The animation model (issue 6, in progress): shapes at any length, the sampler's split, and
-a tiny smoke run of the three training stages with resume."""
+"""The animation model (issue 6): shapes at any length, the sampler's split, a tiny smoke run
+of the three training stages with resume and validation, the no-style ablation, export."""
 
 from __future__ import annotations
+
+import json
+import shutil
 
 import numpy as np
 import pytest
 import torch
 
+from training.animation_infer import load_animation_models
 from training.configs import ANIMATION_PRESETS, animation_preset
 from training.data.param_sequences import SequenceSampler, split_segments
 from training.face_params import N_PARAMS, FaceParams
@@ -91,8 +95,29 @@ def test_tiny_stages_train_and_resume(tmp_path) -> None:
     again = train_animation(params, tmp_path, TINY, progress=False)  # every stage is done
     for k, v in again["animation_net"].state_dict().items():
         torch.testing.assert_close(v, before[k], rtol=0, atol=0)
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match="stage animation was trained with another lr_anim"):
         train_animation(params, tmp_path, animation_preset("tiny", lr_anim=1.0), progress=False)
+    meta = json.loads((tmp_path / "animation.json").read_text())
+    assert meta["history"]["val_step"] == [2, 4] and len(meta["history"]["val_mouth_mse"]) == 2
+
+
+def test_the_no_style_ablation_reuses_the_priors(tmp_path) -> None:
+    params = fake_params()
+    train_animation(params, tmp_path / "main", TINY, progress=False)
+    ablation = tmp_path / "ablation"
+    ablation.mkdir()
+    for f in (tmp_path / "main").glob("priors.*"):
+        shutil.copyfile(f, ablation / f.name)
+    config = animation_preset("tiny", use_style=False)
+    models = train_animation(params, ablation, config, progress=False)
+    assert not (ablation / "style2d.json").exists()  # no style, no 2D style map
+    meta = json.loads((ablation / "animation.json").read_text())
+    assert "style_kl" not in meta["history"] and meta["step"] == TINY.anim_steps
+    priors = json.loads((ablation / "priors.json").read_text())
+    assert priors["step"] == TINY.prior_steps  # reused, not retrained
+    main, _ = load_animation_models(tmp_path / "main")
+    for k, v in main["eyes_prior"].state_dict().items():
+        torch.testing.assert_close(models["eyes_prior"].state_dict()[k], v, rtol=0, atol=0)
 
 
 def test_export_parity_of_the_runtime_parts(tmp_path) -> None:

@@ -37,6 +37,8 @@ class AnimationNet(nn.Module):
         layers: list[nn.Module] = []
         for i in range(config.layers):
             layers += [nn.Conv1d(2 * c if i == 0 else c, c, k, padding=k // 2), nn.LeakyReLU(0.2)]
+            if config.dropout > 0:  # only then: the layer indices of dropout-free runs stay put
+                layers.append(nn.Dropout(config.dropout))
         self.convs = nn.Sequential(*layers)
         self.mouth = nn.Conv1d(c, config.mouth, 1)
         kh = 2 * self.head_reach + 1

@@ -1,0 +1,83 @@
+"""More performances of the synthetic actor, encoded by the face model, for the animation model.
+
+The capture dataset holds 260 s (the paper's 6500 frames), and the animation net learns the
+training script by heart on it: on the cpu preset its mouth error on held-out frames is 6x its
+training error, and on new sentences z_style barely changes the face (docs/animation.md). A real
+project would capture more speech; the synthetic actor can perform more. ``perform_params``
+runs the dataset builder's performance and texture painting (``training/data``) for new takes,
+without the multi-view rendering the animation model does not read, and encodes them with the
+committed face model exactly as ``face_params.encode_takes`` encodes the capture: the encoder
+means of the mouth and eye textures with b, and the pose.
+
+The file has the ``params.npz`` format, no validation frames and no style labels (the styles
+stay hidden); ``train-animation --extra`` adds its takes to the training frames.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from training.data.face_frames import working_tex
+from training.face_params import FORMAT, FORMAT_VERSION, N_PARAMS, POSE, Z_EYES, Z_MOUTH
+
+_CHUNK = 128
+
+
+@torch.no_grad()
+def perform_params(face: str | Path, frames: tuple[int, ...], seed: int, *, fps: int = 25,
+                   progress: bool = True) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(x, visemes): take ``perfN`` -> (T, 518) float32 parameters and (T,) viseme IDs."""
+    from avatar_runtime.text.frontend import TextFrontend
+    from training.data.motion import perform_take
+    from training.data.textures import TexturePainter
+    from training.head.build import build_head
+    from training.train_face import load_face_model
+
+    head, atlas, _ = build_head()
+    painter, frontend = TexturePainter(head, atlas), TextFrontend()
+    models = {r: load_face_model(face, r)[0] for r in ("mouth", "eyes")}
+    xs, vis = {}, {}
+    bar = tqdm(total=sum(frames), desc="perform", unit="frame", disable=not progress)
+    for k, (n, seq) in enumerate(zip(frames, np.random.SeedSequence(seed).spawn(len(frames)),
+                                     strict=True)):
+        perf = perform_take(head, frontend, n, np.random.default_rng(seq), fps=fps)
+        x = np.zeros((n, N_PARAMS), np.float32)
+        x[:, POSE] = perf.pose
+        for i in range(0, n, _CHUNK):
+            j = min(i + _CHUNK, n)
+            mouth, eyes = painter.paint_batch(perf.w[i:j], perf.gaze[i:j])
+            b = torch.from_numpy(np.asarray(perf.b[i:j], np.float32))
+            for region, part, tex in (("mouth", Z_MOUTH, mouth), ("eyes", Z_EYES, eyes)):
+                model = models[region]
+                small = working_tex(tex[..., :3], model.shape).float().div_(255.0)
+                x[i:j, part] = model.encode(small, b)[0].numpy()
+            bar.update(j - i)
+        xs[f"perf{k + 1}"], vis[f"perf{k + 1}"] = x, perf.visemes.astype(np.int64)
+    bar.close()
+    return xs, vis
+
+
+def write_performances(path: str | Path, face: str | Path, frames: tuple[int, ...], seed: int,
+                       *, fps: int = 25, progress: bool = True) -> Path:
+    """Perform, encode and store the takes in the ``params.npz`` format (no validation)."""
+    face = Path(face)
+    x, vis = perform_params(face, frames, seed, fps=fps, progress=progress)
+    weights = b"".join((face / f"{r}.safetensors").read_bytes() for r in ("mouth", "eyes"))
+    tag = f"{hashlib.sha256(weights).hexdigest()}:{seed}:{list(frames)}:{fps}"
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(f"{FORMAT}/{FORMAT_VERSION}"), "takes": np.array(list(x)),
+        "validation_take": np.array(""), "validation_frames": np.array(0),
+        "fps": np.array(fps), "data_hash": np.array(hashlib.sha256(tag.encode()).hexdigest()),
+    }
+    for name in x:
+        arrays[f"x.{name}"] = x[name].astype(np.float16)
+        arrays[f"visemes.{name}"] = vis[name].astype(np.uint8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+    return path

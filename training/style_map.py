@@ -1,0 +1,114 @@
+"""The style map: a grid over the 2D style space, each cell a rendered face (paper Fig. 2D map).
+
+Each cell's 2D point goes through the 2D style decoder to a z_style; the animation net speaks a
+fixed sentence in that style and the frame at the middle of its most open vowel is decoded by
+the face decoders and drawn by the rasterizer with that frame's head pose. A person picks a
+style by looking at the faces; the presets are marked where they fall. The image goes into
+``docs/animation/`` and the bundle.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+from torch import nn
+
+from avatar_runtime.render.camera import PinholeCamera
+from avatar_runtime.text.visemes import VISEMES
+from training.animation_infer import animate, style_from_2d
+from training.face_params import POSE, Z_EYES, Z_MOUTH
+
+MAP_SENTENCE = "Hello, how are you doing today?"
+BACKGROUND = (236, 236, 232)
+
+
+def face_camera(size: int) -> PinholeCamera:
+    """A frontal close-up of the face (mouth, eyes and brows fill the cell)."""
+    return PinholeCamera.look_at(np.array([0.0, 0.0, 0.62]), np.array([0.0, -0.02, 0.0]),
+                                 size=size, fov_y_deg=20.0)
+
+
+def open_vowel_frame(visemes: np.ndarray) -> int:
+    """The middle frame of the longest run of the open vowel "aa" (else of any non-silence)."""
+    target = VISEMES.index("aa")
+    mask = visemes == target if (visemes == target).any() else visemes != 0
+    best, best_len, start = 0, 0, None
+    for i, m in enumerate([*mask, False]):
+        if m and start is None:
+            start = i
+        elif not m and start is not None:
+            if i - start > best_len:
+                best, best_len = (start + i) // 2, i - start
+            start = None
+    return best
+
+
+@torch.no_grad()
+def decode_frame(x: np.ndarray, mouth: nn.Module, eyes: nn.Module):
+    """(b (6,), mouth texture uint8, eyes texture uint8) of one frame's parameters (518,)."""
+    xt = torch.from_numpy(np.asarray(x, np.float32))[None]
+    b_m, tex_m = mouth.decode_full(xt[:, Z_MOUTH])
+    b_e, tex_e = eyes.decode_full(xt[:, Z_EYES])
+
+    def u8(t: torch.Tensor) -> np.ndarray:
+        return (t[0].clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+
+    return (b_m + b_e)[0].numpy(), u8(tex_m), u8(tex_e)
+
+
+def render_style_map(
+    models: dict[str, nn.Module], mouth: nn.Module, eyes: nn.Module, head, atlas: np.ndarray,
+    visemes: np.ndarray, extent: tuple[float, float, float, float], *, grid: int = 5,
+    cell: int = 160, presets: dict[str, np.ndarray] | None = None,
+) -> Image.Image:
+    """The map over ``extent`` = (x0, x1, y0, y1) of the 2D space, ``grid`` x ``grid`` cells;
+    ``presets`` (name -> 2D point) are labelled in the cell nearest to them."""
+    from avatar_runtime.render.raster import Rasterizer
+
+    xs = np.linspace(extent[0], extent[1], grid)
+    ys = np.linspace(extent[3], extent[2], grid)  # top row = largest y
+    points = np.array([(x, y) for y in ys for x in xs], np.float32)
+    styles = style_from_2d(models, points)
+    f = open_vowel_frame(visemes)
+    frames = [animate(models, visemes, z)[f] for z in styles]
+    decoded = [decode_frame(x, mouth, eyes) for x in frames]
+    raster = Rasterizer(head, atlas, face_camera(cell), (cell, cell))
+    try:
+        out = raster.render_batch(np.stack([d[0] for d in decoded]),
+                                  np.stack([x[POSE] for x in frames]),
+                                  mouth=np.stack([d[1] for d in decoded]),
+                                  eyes=np.stack([d[2] for d in decoded]))
+    finally:
+        raster.close()
+    margin = 28
+    sheet = Image.new("RGB", (grid * cell + margin, grid * cell + margin), BACKGROUND)
+    draw = ImageDraw.Draw(sheet)
+    for i, rgba in enumerate(out.rgba):
+        r, c = divmod(i, grid)
+        face = Image.fromarray(rgba, "RGBA")
+        tile = Image.new("RGB", face.size, BACKGROUND)
+        tile.paste(face, mask=face.getchannel("A"))
+        sheet.paste(tile, (margin + c * cell, r * cell))
+    for c, x in enumerate(xs):
+        draw.text((margin + c * cell + cell // 2 - 12, grid * cell + 8), f"{x:+.1f}",
+                  fill=(60,) * 3)
+    for r, y in enumerate(ys):
+        draw.text((2, r * cell + cell // 2), f"{y:+.1f}", fill=(60,) * 3)
+    for name, p in (presets or {}).items():
+        c = int(np.abs(xs - p[0]).argmin())
+        r = int(np.abs(ys - p[1]).argmin())
+        draw.rectangle([margin + c * cell + 1, r * cell + 1, margin + (c + 1) * cell - 2,
+                        (r + 1) * cell - 2], outline=(200, 60, 60), width=2)
+        draw.text((margin + c * cell + 6, r * cell + 4), name, fill=(200, 60, 60))
+    return sheet
+
+
+def save_style_map(image: Image.Image, path: str | Path) -> Path:
+    """Write the map (JPEG keeps it small)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image.save(path, quality=88, optimize=True)
+    return path
