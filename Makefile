@@ -8,7 +8,8 @@ EXTRAS ?= train,export,dev
 comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: install system-packages test lint head render-head bench-raster face bench-face clean
+.PHONY: install system-packages test lint head render-head bench-raster face bench-face animation \
+	bench-animation clean
 
 install: system-packages $(STAMP)
 
@@ -48,6 +49,24 @@ face: install
 
 bench-face: install
 	$(BIN)/python benchmarks/bench_face.py
+
+# The animation model of the default avatar (docs/animation.md): extra performances, the main
+# run, the no-style ablation from the main run's priors, then evaluation and artifacts/animation.
+# Each step resumes or is skipped when done.
+PERF      ?= runs/perf-2027.npz
+ANIM_RUN  ?= runs/anim-cpu-v3
+ABLATION  ?= runs/anim-cpu-v3-nostyle
+animation: install
+	@test -f $(PERF) || $(BIN)/avatar perform --out $(PERF)
+	$(BIN)/avatar train-animation --out $(ANIM_RUN) --extra $(PERF)
+	@mkdir -p $(ABLATION) && test -f $(ABLATION)/priors.json || cp $(ANIM_RUN)/priors.* $(ABLATION)/
+	$(BIN)/avatar train-animation --out $(ABLATION) --extra $(PERF) --no-style
+	@test -f $(DATA)/dataset.json || $(BIN)/avatar synth --config cpu --out $(DATA)
+	$(BIN)/avatar animation-artifacts --run $(ANIM_RUN) --ablation $(ABLATION) --data $(DATA) \
+		--extra $(PERF) --out artifacts/animation --docs docs/animation
+
+bench-animation: install
+	$(BIN)/python benchmarks/bench_animation.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -40,7 +40,7 @@ from training.evaluate.animation_eval import (
 )
 from training.evaluate.face_eval import half_rounded
 from training.evaluate.style_pictures import plot_style_space
-from training.face_params import FaceParams, load_params
+from training.face_params import FaceParams, load_params, merge_params
 from training.style_map import MAP_SENTENCE, render_style_map, save_style_map
 from training.style_presets import find_presets
 
@@ -67,18 +67,24 @@ def _final_losses(meta: dict[str, Any]) -> dict[str, float]:
 
 def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str | Path,
                               out: str | Path, *, docs: str | Path | None = None,
-                              face: str | Path = "artifacts/face") -> dict[str, Any]:
-    """Evaluate the runs, write the artifacts (and pictures); returns the evaluation."""
+                              face: str | Path = "artifacts/face",
+                              extra: str | Path | None = None) -> dict[str, Any]:
+    """Evaluate the runs, write the artifacts (and pictures); returns the evaluation.
+
+    ``extra`` is the ``avatar perform`` file the runs trained on besides the capture's
+    parameters (it only enters the data-hash check: presets and evaluation use the capture)."""
     from training.head.build import build_head
     from training.train_face import load_face_model
 
     out, face = Path(out), Path(face)
     params = load_params(face / "params.npz")
+    trained_on = params if extra is None else merge_params(params, load_params(extra))
     models, meta = load_animation_models(run)
     ablation_models, ab_meta = load_animation_models(ablation, "animation")
     for m in (meta, ab_meta):
-        if m["data_hash"] != params.data_hash:
-            raise ValueError(f"a run was trained on other parameters than {face}/params.npz")
+        if m["data_hash"] != trained_on.data_hash:
+            raise ValueError(f"a run was trained on other parameters than {face}/params.npz"
+                             + ("" if extra is None else f" + {extra}"))
     for prior in ("eyes_prior", "pose_prior"):
         for k, v in models[prior].state_dict().items():
             if not torch.equal(v, ablation_models[prior].state_dict()[k]):
@@ -111,6 +117,10 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
     keep = ("model", "config", "data_hash", "steps")
     save_checkpoint(out, "animation", weights, {
         **{k: meta[k] for k in keep if k in meta}, "models": list(models),
+        "capture_data_hash": params.data_hash,
+        "extra_performances": None if extra is None else {
+            "file": Path(extra).name, "takes": {k: len(v) for k, v in
+                                                load_params(extra).x.items()}},
         "final_losses": _final_losses(meta), "weights_dtype": "float16" if half else "float32",
         "fp16_max_error_std": err, "eval": result}, dtype=dtype)
     save_checkpoint(out, "no_style", {f"animation_net.{k}": v for k, v in

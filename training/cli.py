@@ -278,7 +278,7 @@ def _animation_artifacts(args: argparse.Namespace) -> int:
 
     try:
         result = write_animation_artifacts(args.run, args.ablation, args.data, args.out,
-                                           docs=args.docs, face=args.face)
+                                           docs=args.docs, face=args.face, extra=args.extra)
     except (ValueError, OSError) as exc:
         raise AvatarError(str(exc)) from exc
     print(format_table(result))
@@ -371,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True,
                    help="the capture dataset (its style labels, read by evaluation only)")
     p.add_argument("--face", default="artifacts/face", help="face artifacts (artifacts/face)")
+    p.add_argument("--extra", help="the 'avatar perform' file the runs trained on, if any")
     p.add_argument("--out", default="artifacts/animation",
                    help="artifact folder (artifacts/animation)")
     p.add_argument("--docs", help="also write the style map, 2D plot and loss curves here")

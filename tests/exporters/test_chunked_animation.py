@@ -11,11 +11,11 @@ from avatar_runtime.animation.animator import Animator
 from avatar_runtime.animation.chunks import ReceptiveFields, chunk_ranges, plan_chunk
 from avatar_runtime.bundle.onnx_model import OnnxModel
 from avatar_runtime.errors import OnnxModelError, ParameterError
+from tests.training.test_animation_model import fake_params
 from training.configs import ANIMATION_PRESETS
 from training.models.animation_net import AnimationNet
 from training.models.sequence_vae import SequenceVAE
 from training.train_animation import build_models
-from tests.training.test_animation_model import fake_params
 
 CPU = ANIMATION_PRESETS["cpu"]
 
