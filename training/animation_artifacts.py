@@ -72,7 +72,8 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
     """Evaluate the runs, write the artifacts (and pictures); returns the evaluation.
 
     ``extra`` is the ``avatar perform`` file the runs trained on besides the capture's
-    parameters (it only enters the data-hash check: presets and evaluation use the capture)."""
+    parameters: its windows join the k-means of the presets (which are named from the capture's
+    windows, the only ones with hidden labels); the evaluation uses the capture alone."""
     from training.head.build import build_head
     from training.train_face import load_face_model
 
@@ -97,14 +98,17 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
     err = fp16_error(models, params)
     half = err <= FP16_TOLERANCE
     shipped = {k: half_rounded(m) for k, m in models.items()} if half else models
-    found = find_presets(shipped, params)
+    found = find_presets(shipped, trained_on)  # every training window, extra takes included
     _, styles = style_windows(data, params)
-    names = name_clusters(found.assign, majority_labels(data, found.spans), styles)
+    named = [i for i, (take, _, _) in enumerate(found.spans) if take in params.x]  # capture's
+    names = name_clusters(found.assign[named],
+                          majority_labels(data, [found.spans[i] for i in named]), styles,
+                          k=len(found.z_style))
     sizes = np.bincount(found.assign)
     presets = {name: {"z_style": [float(v) for v in found.z_style[i]],
                       "point_2d": [float(v) for v in found.point_2d[i]],
                       "description": f"k-means cluster {i} of {sizes[i]} training windows "
-                                     f"(4 s); named {name} after looking"}
+                                     f"(4 s); named {name} after its capture windows"}
                for i, name in enumerate(names)}
     vectors = {n: np.array(p["z_style"], np.float32) for n, p in presets.items()}
     ablation_shipped = {**shipped, "animation_net": ablation_models["animation_net"]}

@@ -44,7 +44,13 @@ def training_windows(params: FaceParams) -> list[tuple[str, int, int]]:
             for a in range(0, len(s.x) - PRESET_WINDOW + 1, PRESET_STRIDE)]
 
 
-def find_presets(models: dict[str, nn.Module], params: FaceParams, k: int = 4,
+PRESETS_K = 6
+"""Clusters: more than the actor's four styles, because windows straddle style changes and
+intensities ramp; with k = 4 the neutral and angry windows share one cluster (we looked:
+docs/animation.md)."""
+
+
+def find_presets(models: dict[str, nn.Module], params: FaceParams, k: int = PRESETS_K,
                  seed: int = 0) -> Presets:
     """Cluster the training windows' z_style into ``k`` presets (k-means, 20 restarts)."""
     from sklearn.cluster import KMeans

@@ -63,12 +63,13 @@ def test_probe_finds_a_linear_code_and_not_noise() -> None:
     assert probe_accuracy(rng.standard_normal((120, 16)), labels, groups) < 0.5
 
 
-def test_cluster_names_are_one_to_one() -> None:
+def test_clusters_are_named_by_their_majority_style() -> None:
     assign = np.array([0, 0, 0, 1, 1, 2, 2, 3, 3])
     labels = np.array([2, 2, 1, 2, 2, 0, 0, 3, 3])  # clusters 0 and 1 both look like style 2
     names = name_clusters(assign, labels, list(STYLES))
-    assert len(set(names)) == 4 and names[2] == "neutral" and names[3] == "sad"
-    assert set(names[:2]) == {"angry", "happy"}
+    assert names == ["angry", "angry_2", "neutral", "sad"]  # cluster 0 holds more angry
+    sparse = name_clusters(np.array([0, 0, 2]), np.array([1, 1, 3]), list(STYLES), k=4)
+    assert sparse == ["happy", "unnamed_1", "sad", "unnamed_3"]  # no labelled window: no name
 
 
 def test_merge_params_keeps_the_validation_and_refuses_clashes() -> None:

@@ -183,9 +183,19 @@ def probe_accuracy(z: np.ndarray, labels: np.ndarray, groups: np.ndarray,
                                  cv=GroupKFold(n_splits=folds)).mean())
 
 
+FEATURES = (*(f"b{k}_mean" for k in range(6)), *(f"b{k}_std" for k in range(6)),
+            *(f"pose{k}_mean" for k in range(6)), "head_rot_energy", "head_trans_energy")
+"""The motion statistics, in ``motion_features`` order."""
+PREDICTABLE = tuple(i for i, f in enumerate(FEATURES)
+                    if f != "b4_std" and not f.endswith("_energy"))
+"""The statistics a deterministic animation model can reproduce: all but the blink-driven
+variance of b4 (blink times are a renewal process) and the head-velocity energies (band-limited
+noise); the net predicts their conditional mean, whose energy is far below any performance's."""
+
+
 def motion_features(x: np.ndarray, geometry: LipGeometry, fps: int) -> np.ndarray:
-    """Motion statistics of one sequence (T, 518): mean and std of b, mean pose, and the log
-    energies of head rotation and translation velocity."""
+    """Motion statistics of one sequence (T, 518) (``FEATURES``): mean and std of b, mean
+    pose, and the log energies of head rotation and translation velocity."""
     b = geometry.b(x)
     pose = x[:, POSE]
     vel = np.diff(pose, axis=0) * fps
@@ -206,14 +216,23 @@ def majority_labels(root: str | Path, spans: list[tuple[str, int, int]]) -> np.n
     return np.array(out)
 
 
-def name_clusters(assign: np.ndarray, labels: np.ndarray, styles: list[str]) -> list[str]:
-    """The one-to-one cluster -> style naming that agrees with the most windows."""
-    k = int(assign.max()) + 1
+def name_clusters(assign: np.ndarray, labels: np.ndarray, styles: list[str],
+                  k: int | None = None) -> list[str]:
+    """Each cluster's name: the hidden style most of its windows have; when several clusters
+    share a style, the one holding more of that style's windows keeps the bare name and the
+    others get ``_2``, ``_3``, ... in that order; a cluster with no labelled window is
+    ``unnamed_<i>``. ``k``: the number of clusters (default: the largest index + 1)."""
+    k = int(assign.max()) + 1 if k is None else k
     counts = np.zeros((k, len(styles)), int)
     np.add.at(counts, (assign, labels), 1)
-    best = max(itertools.permutations(range(len(styles)), k),
-               key=lambda p: sum(counts[c, p[c]] for c in range(k)))
-    return [styles[best[c]] for c in range(k)]
+    major = counts.argmax(axis=1)
+    names = [f"unnamed_{c}" for c in range(k)]
+    for s in set(major[counts.sum(axis=1) > 0].tolist()):
+        members = sorted(np.flatnonzero((major == s) & (counts.sum(axis=1) > 0)),
+                         key=lambda c: -counts[c, s])
+        for rank, c in enumerate(members):
+            names[c] = styles[s] if rank == 0 else f"{styles[s]}_{rank + 1}"
+    return names
 
 
 def sentence_visemes(sentences: tuple[str, ...] = SENTENCES) -> list[np.ndarray]:
@@ -225,23 +244,32 @@ def sentence_visemes(sentences: tuple[str, ...] = SENTENCES) -> list[np.ndarray]
     return [frontend.run(s, lead_s=0.3, trail_s=0.3).visemes for s in sentences]
 
 
+def preset_style(name: str) -> str:
+    """The style a preset was named after (``happy_2`` -> ``happy``)."""
+    base, _, suffix = name.rpartition("_")
+    return base if base and suffix.isdigit() else name
+
+
 def transfer(models: dict[str, nn.Module], presets: dict[str, np.ndarray], geometry: LipGeometry,
              truth: tuple[np.ndarray, np.ndarray, np.ndarray], styles: list[str],
              fps: int) -> dict[str, Any]:
     """Each preset speaks every sentence; a classifier fitted on the true windows' motion
-    statistics (``truth`` = features, labels, groups) names the style of each result."""
+    statistics (``truth`` = features, labels, groups) names the style of each result. Two
+    classifiers: on the ``PREDICTABLE`` statistics (the reported accuracy) and on all."""
     feats, labels, groups = truth
-    clf = linear_classifier()
-    cv = probe_accuracy(feats, labels, groups)
-    clf.fit(feats, labels)
     sentences = sentence_visemes()
-    per: dict[str, list[str]] = {}
-    for name, z in presets.items():
-        got = [motion_features(animate(models, v, z), geometry, fps) for v in sentences]
-        per[name] = [styles[i] for i in clf.predict(np.stack(got))]
-    hits = [p == name for name, preds in per.items() for p in preds]
-    return {"accuracy": float(np.mean(hits)), "classifier_cv_accuracy": cv,
-            "sentences": len(sentences), "predicted": per}
+    made = {name: np.stack([motion_features(animate(models, v, z), geometry, fps)
+                            for v in sentences]) for name, z in presets.items()}
+    out: dict[str, Any] = {"sentences": len(sentences)}
+    for key, cols in (("predictable", list(PREDICTABLE)), ("all", list(range(len(FEATURES))))):
+        clf = linear_classifier().fit(feats[:, cols], labels)
+        per = {name: [styles[i] for i in clf.predict(f[:, cols])] for name, f in made.items()}
+        hits = [p == preset_style(name) for name, preds in per.items() for p in preds]
+        out[key] = {"accuracy": float(np.mean(hits)), "predicted": per,
+                    "classifier_cv_accuracy": probe_accuracy(feats[:, cols], labels, groups),
+                    "features": [FEATURES[i] for i in cols]}
+    out["accuracy"] = out["predictable"]["accuracy"]
+    return out
 
 
 def _untrained_encoder_like(models: dict[str, nn.Module]) -> dict[str, nn.Module]:
@@ -305,11 +333,13 @@ def format_table(result: dict[str, Any]) -> str:
         f"{p['segments']} segments, {p['windows']} windows; untrained encoder "
         f"{p['untrained_encoder_accuracy']:.1%}, chance {p['chance']:.0%}, majority "
         f"{p['majority']:.1%}; goal >= 90%)",
-        f"transfer: {t['accuracy']:.1%} of {len(t['predicted'])} presets x {t['sentences']} "
-        f"sentences named right (motion classifier's own CV accuracy on the truth "
-        f"{t['classifier_cv_accuracy']:.1%}; goal >= 85%)",
     ]
-    lines += [f"  {name}: {', '.join(preds)}" for name, preds in t["predicted"].items()]
+    for key in ("predictable", "all"):
+        r = t[key]
+        lines.append(f"transfer ({key} statistics): {r['accuracy']:.1%} of {len(r['predicted'])} "
+                     f"presets x {t['sentences']} sentences named right (the classifier's own CV "
+                     f"accuracy on the truth {r['classifier_cv_accuracy']:.1%}; goal >= 85%)")
+        lines += [f"  {name}: {', '.join(preds)}" for name, preds in r["predicted"].items()]
     return "\n".join(lines)
 
 
