@@ -64,15 +64,17 @@ def main() -> None:
         chunked = np.concatenate([p for _, p in animator.stream(vis, z, args.chunk)])
         print(f"chunked vs whole: max abs diff {np.abs(chunked - whole).max():.2e}")
         rows = [
-            ("whole utterance (baseline)", lambda: animator.whole(vis, z)),
-            (f"first chunk of {args.chunk}", lambda: animator.frames(vis, z, 0, args.chunk)),
-            (f"all chunks of {args.chunk}", lambda: list(animator.stream(vis, z, args.chunk))),
+            ("whole utterance (baseline)", args.frames, lambda: animator.whole(vis, z)),
+            (f"first chunk of {args.chunk}", args.chunk,
+             lambda: animator.frames(vis, z, 0, args.chunk)),
+            (f"all chunks of {args.chunk}", args.frames,
+             lambda: list(animator.stream(vis, z, args.chunk))),
         ]
         print(f"{args.frames} frames ({args.frames / 25:.1f} s of speech):")
-        for name, fn in rows:
+        for name, made, fn in rows:
             med, p95 = _ms(fn, args.repeats)
             print(f"  {name:28s} median {med:7.2f} ms  p95 {p95:7.2f} ms  "
-                  f"({med / args.frames * 1e3:.0f} us per frame of the utterance)")
+                  f"({med / made * 1e3:.0f} us per frame made)")
 
 
 if __name__ == "__main__":

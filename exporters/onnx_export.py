@@ -76,7 +76,9 @@ def export_onnx(
         raise ExportError(f"dynamic_axes names tensors that are not inputs or outputs: {unknown}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    was_training = module.training
+    # Restore each submodule's own mode afterwards: ``module.train(flag)`` would set the whole
+    # tree, turning the dropout of an eval-mode model inside a fresh wrapper back on.
+    modes = [(m, m.training) for m in module.modules()]
     module.eval()
     try:
         with torch.no_grad(), warnings.catch_warnings():
@@ -99,7 +101,8 @@ def export_onnx(
     except Exception as exc:  # torch raises many types; keep the reason
         raise ExportError(f"torch.onnx.export failed for {role}: {exc}") from exc
     finally:
-        module.train(was_training)
+        for m, mode in modes:
+            m.training = mode
     model = onnx.load(str(path))
     got_in = [i.name for i in model.graph.input]
     got_out = [o.name for o in model.graph.output]

@@ -61,8 +61,13 @@ def fp16_error(models: dict[str, nn.Module], params: FaceParams) -> float:
     return worst
 
 
-def _final_losses(meta: dict[str, Any]) -> dict[str, float]:
-    return {k: v[-1] for k, v in meta["history"].items() if k != "step" and v}
+def _final_losses(run: Path, stages: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """Stage -> the last logged value of each training and validation term."""
+    out = {}
+    for stage in stages:
+        history = json.loads((run / f"{stage}.json").read_text())["history"]
+        out[stage] = {k: v[-1] for k, v in history.items() if not k.endswith("step") and v}
+    return out
 
 
 def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str | Path,
@@ -125,12 +130,13 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
         "extra_performances": None if extra is None else {
             "file": Path(extra).name, "takes": {k: len(v) for k, v in
                                                 load_params(extra).x.items()}},
-        "final_losses": _final_losses(meta), "weights_dtype": "float16" if half else "float32",
+        "final_losses": _final_losses(Path(run), ("priors", "animation", "style2d")),
+        "weights_dtype": "float16" if half else "float32",
         "fp16_max_error_std": err, "eval": result}, dtype=dtype)
     save_checkpoint(out, "no_style", {f"animation_net.{k}": v for k, v in
                                       ablation_models["animation_net"].state_dict().items()},
                     {**{k: ab_meta[k] for k in keep if k in ab_meta}, "models": ["animation_net"],
-                     "final_losses": _final_losses(ab_meta)}, dtype=dtype)
+                     "final_losses": _final_losses(Path(ablation), ("animation",))}, dtype=dtype)
     (out / "presets.json").write_text(json.dumps(presets, indent=2) + "\n")
     (out / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "scores.md").write_text(format_table(result) + "\n")

@@ -112,3 +112,18 @@ def test_module_mode_is_restored(tmp_path) -> None:
     )
     assert module.training
     np.testing.assert_equal(module.fc.weight.requires_grad, True)
+
+
+def test_export_leaves_every_submodule_in_its_own_mode(tmp_path) -> None:
+    """A wrapper made around an eval-mode model is in train mode itself; exporting it must not
+    switch the inner model's dropout back on."""
+    import torch
+    from torch import nn
+
+    from exporters.onnx_export import export_onnx
+
+    inner = nn.Sequential(nn.Linear(4, 4), nn.Dropout(0.5)).eval()
+    wrapper = nn.Sequential(inner)  # train mode, like the exporters' wrappers
+    export_onnx(wrapper, [torch.zeros(1, 4)], tmp_path / "m.onnx", input_names=["x"],
+                output_names=["y"], dynamic_axes={}, role="test", metadata={})
+    assert wrapper.training and not inner.training and not inner[1].training
