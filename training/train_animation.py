@@ -116,6 +116,10 @@ class Stage:
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
         self.gen.set_state(state["rng"])
+        # Dropout draws from the global generator; checkpoints older than this field lack it and
+        # resume with the current global state (exactly only if their stage had no dropout).
+        if "torch_rng" in state:
+            torch.set_rng_state(state["torch_rng"])
         self.step, self.history = meta["step"], meta["history"]
         return True
 
@@ -126,7 +130,7 @@ class Stage:
                                 "config": to_dict(self.config), "data_hash": self.data_hash,
                                 "step": self.step, "steps": self.steps, "history": self.history}
         state = {"opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
-                 "rng": self.gen.get_state()}
+                 "rng": self.gen.get_state(), "torch_rng": torch.get_rng_state()}
         save_checkpoint(self.out_dir, self.name, weights, meta, train_state=state)
         plot_history(self.history, self.out_dir / f"losses_{self.name}.png", self.name)
 

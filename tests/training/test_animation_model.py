@@ -101,6 +101,31 @@ def test_tiny_stages_train_and_resume(tmp_path) -> None:
     assert meta["history"]["val_step"] == [2, 4] and len(meta["history"]["val_mouth_mse"]) == 2
 
 
+def test_an_interrupted_run_resumes_bit_exactly_with_dropout(tmp_path, monkeypatch) -> None:
+    from dataclasses import replace
+
+    from training import train_animation as module
+
+    config = replace(TINY, anim=replace(TINY.anim, dropout=0.5))
+    params = fake_params()
+    whole = train_animation(params, tmp_path / "whole", config, progress=False)
+    save = module.Stage.save
+
+    def save_then_stop(self):
+        save(self)
+        if self.name == "animation" and self.step == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(module.Stage, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        train_animation(params, tmp_path / "cut", config, progress=False)
+    monkeypatch.setattr(module.Stage, "save", save)
+    resumed = train_animation(params, tmp_path / "cut", config, progress=False)
+    for name in ("animation_net", "style_encoder", "style_vae_2d"):
+        for k, v in whole[name].state_dict().items():
+            torch.testing.assert_close(resumed[name].state_dict()[k], v, rtol=0, atol=0)
+
+
 def test_the_no_style_ablation_reuses_the_priors(tmp_path) -> None:
     params = fake_params()
     train_animation(params, tmp_path / "main", TINY, progress=False)
