@@ -116,7 +116,9 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
                                      f"(4 s); named {name} after its capture windows"}
                for i, name in enumerate(names)}
     vectors = {n: np.array(p["z_style"], np.float32) for n, p in presets.items()}
-    ablation_shipped = {**shipped, "animation_net": ablation_models["animation_net"]}
+    no_style = ablation_models["animation_net"]
+    no_style = half_rounded(no_style) if half else no_style  # evaluated as it is stored
+    ablation_shipped = {**shipped, "animation_net": no_style}
     result = evaluate_animation(data, params, shipped, ablation_shipped, geometry, vectors)
     result["fp16_max_error_std"] = err
 

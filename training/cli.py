@@ -263,6 +263,9 @@ def _train_animation(args: argparse.Namespace) -> int:
 def _perform(args: argparse.Namespace) -> int:
     from training.performances import write_performances
 
+    if args.takes < 1 or args.frames < 25:
+        raise AvatarError(f"perform needs --takes >= 1 and --frames >= 25 (one second), got "
+                          f"{args.takes} and {args.frames}")
     try:
         path = write_performances(args.out, args.face, (args.frames,) * args.takes, args.seed,
                                   progress=not args.no_progress)
