@@ -53,11 +53,12 @@ bench-face: install
 # The animation model of the default avatar (docs/animation.md): extra performances, the main
 # run, the no-style ablation from the main run's priors, then evaluation and artifacts/animation.
 # Each step resumes or is skipped when done.
-PERF      ?= runs/perf-2027.npz
-ANIM_RUN  ?= runs/anim-cpu-v3
-ABLATION  ?= runs/anim-cpu-v3-nostyle
+PERF      ?= runs/perf-2027-48.npz
+PERF_TAKES ?= 48
+ANIM_RUN  ?= runs/anim-cpu-v4
+ABLATION  ?= runs/anim-cpu-v4-nostyle
 animation: install
-	@test -f $(PERF) || $(BIN)/avatar perform --out $(PERF)
+	@test -f $(PERF) || $(BIN)/avatar perform --takes $(PERF_TAKES) --out $(PERF)
 	$(BIN)/avatar train-animation --out $(ANIM_RUN) --extra $(PERF)
 	@mkdir -p $(ABLATION) && test -f $(ABLATION)/priors.json || cp $(ANIM_RUN)/priors.* $(ABLATION)/
 	$(BIN)/avatar train-animation --out $(ABLATION) --extra $(PERF) --no-style
