@@ -39,6 +39,14 @@ def models_for(config: AnimationTrainConfig) -> dict[str, nn.Module]:
     }
 
 
+def load_weights(models: dict[str, nn.Module], weights: dict[str, torch.Tensor]) -> None:
+    """Load ``{"<model>.<param>": tensor}`` into ``models`` (fp16 artifacts into fp32)."""
+    for name, model in models.items():
+        prefix = f"{name}."
+        model.load_state_dict({k[len(prefix):]: v.float() if v.is_floating_point() else v
+                               for k, v in weights.items() if k.startswith(prefix)})
+
+
 def load_animation_models(
     directory: str | Path, name: str | None = None
 ) -> tuple[dict[str, nn.Module], dict[str, Any]]:
@@ -57,10 +65,8 @@ def load_animation_models(
         raise CheckpointError(f"{directory / name} is not an animation-model checkpoint")
     models = models_for(config_from_dict(AnimationTrainConfig, meta["config"]))
     models = {k: v for k, v in models.items() if k in meta.get("models", MODEL_NAMES)}
-    for model_name, model in models.items():
-        prefix = f"{model_name}."
-        model.load_state_dict({k[len(prefix):]: v.float() for k, v in weights.items()
-                               if k.startswith(prefix)})
+    load_weights(models, weights)
+    for model in models.values():
         model.eval()
     return models, meta
 

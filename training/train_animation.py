@@ -27,7 +27,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from training.animation_infer import models_for
+from training.animation_infer import load_weights, models_for
 from training.checkpoints import has_checkpoint, load_checkpoint, save_checkpoint
 from training.configs import AnimationTrainConfig, config_from_dict, to_dict
 from training.data.param_sequences import SequenceSampler, split_segments
@@ -186,14 +186,6 @@ class Stage:
         bar.close()
         for m in self.models.values():
             m.eval()
-
-
-def load_weights(models: dict[str, nn.Module], weights: dict[str, torch.Tensor]) -> None:
-    """Load ``{"<model>.<param>": tensor}`` into ``models`` (fp16 artifacts into fp32)."""
-    for name, model in models.items():
-        prefix = f"{name}."
-        model.load_state_dict({k[len(prefix):]: v.float() if v.is_floating_point() else v
-                               for k, v in weights.items() if k.startswith(prefix)})
 
 
 def _validation_windows(val: list, longest: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
