@@ -9,7 +9,7 @@ comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: install system-packages test lint head render-head bench-raster face bench-face animation \
-	bench-animation clean
+	bench-animation renderer bench-renderer clean
 
 install: system-packages $(STAMP)
 
@@ -68,6 +68,28 @@ animation: install
 
 bench-animation: install
 	$(BIN)/python benchmarks/bench_animation.py
+
+# The neural renderer of the default avatar (docs/renderer.md): I_orig of every captured frame
+# from the face artifacts, the main run, the paper's two ablations with the same budget, then
+# evaluation and artifacts/renderer. Each run resumes or is skipped when done.
+PAIRS        ?= runs/render-pairs
+RENDER_RUN   ?= runs/render-cpu
+RENDER_ABL   ?= $(RENDER_RUN)
+renderer: install
+	@test -f $(DATA)/dataset.json || $(BIN)/avatar synth --config cpu --out $(DATA)
+	@test -f $(PAIRS)/pairs.json || $(BIN)/avatar render-pairs --data $(DATA) --out $(PAIRS)
+	$(BIN)/avatar train-renderer --data $(DATA) --pairs $(PAIRS) --out $(RENDER_RUN)
+	$(BIN)/avatar train-renderer --data $(DATA) --pairs $(PAIRS) --out $(RENDER_ABL)-nomask \
+		--ablation no-mask-reg
+	$(BIN)/avatar train-renderer --data $(DATA) --pairs $(PAIRS) --out $(RENDER_ABL)-direct \
+		--ablation direct
+	$(BIN)/avatar renderer-artifacts --data $(DATA) --pairs $(PAIRS) --run $(RENDER_RUN) \
+		--ablation no-mask-reg=$(RENDER_ABL)-nomask --ablation direct=$(RENDER_ABL)-direct \
+		--out artifacts/renderer --docs docs/renderer
+
+bench-renderer: install
+	$(BIN)/python benchmarks/bench_renderer.py --data $(DATA) --pairs $(PAIRS) \
+		--json artifacts/renderer/speed.json
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -8,6 +8,10 @@
   animation net, both prior decoders and the 2D style decoder (``exporters/animation.py``) to
   ``DIR/<role>.onnx``, with their receptive fields in the metadata, and prints each parity check.
 
+* ``python -m exporters renderer --artifacts artifacts/renderer --out DIR [--with-plate]``
+  exports the neural renderer (``exporters/renderer.py``) to ``DIR/renderer_unet.onnx``: the
+  RGBA graph, or with ``--with-plate`` also the composite over a plate, with a parity check.
+
 The bundle builder (``avatar export``) comes with the runtime issue.
 """
 
@@ -52,6 +56,18 @@ def _animation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _renderer(args: argparse.Namespace) -> int:
+    from exporters.renderer import export_renderer
+    from training.train_renderer import load_renderer
+
+    model, meta = load_renderer(args.artifacts, "renderer")
+    size = args.size or int(meta.get("size", 256))
+    path, report = export_renderer(model, args.out, size=size, meta=meta,
+                                   with_plate=args.with_plate)
+    _print_report(path, report)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the exporter command line; returns the exit status."""
     parser = argparse.ArgumentParser(prog="python -m exporters", description=__doc__.split("\n")[0])
@@ -66,6 +82,15 @@ def main(argv: list[str] | None = None) -> int:
                    help="folder with animation.safetensors + .json (default artifacts/animation)")
     p.add_argument("--out", type=Path, required=True, help="where the .onnx files go")
     p.set_defaults(func=_animation)
+    p = sub.add_parser("renderer", help="export the neural renderer to ONNX, with parity")
+    p.add_argument("--artifacts", type=Path, default=Path("artifacts/renderer"),
+                   help="folder with renderer.safetensors + .json (default artifacts/renderer)")
+    p.add_argument("--out", type=Path, required=True, help="where the .onnx file goes")
+    p.add_argument("--size", type=int, help="frame size of the parity check (default: the "
+                   "size it was trained at)")
+    p.add_argument("--with-plate", action="store_true",
+                   help="also take i_backg and output i_out, the composite over it")
+    p.set_defaults(func=_renderer)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

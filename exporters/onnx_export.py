@@ -85,6 +85,9 @@ def export_onnx(
             # We choose the TorchScript exporter on purpose (see the module docstring); it and
             # its internals warn that they are deprecated on every call.
             warnings.simplefilter("ignore", DeprecationWarning)
+            # A replicate pad's pad list is reversed by a Slice with step -1, which the
+            # exporter leaves unfolded; harmless (parity is checked on the file).
+            warnings.filterwarnings("ignore", message="Constant folding - Only steps=1")
             torch.onnx.export(
                 module,
                 tuple(example_inputs),

@@ -8,6 +8,7 @@ from torch import nn
 
 from training.models.animation_net import AnimationNet
 from training.models.face_vae import FaceVAE
+from training.models.renderer_unet import NeuralRenderer, composite, rgba
 from training.models.sequence_vae import SequenceVAE
 from training.models.style_vae_2d import StyleVAE2D
 
@@ -61,3 +62,23 @@ class StyleDecoder2DExport(nn.Module):
 
     def forward(self, point: torch.Tensor) -> torch.Tensor:
         return self.vae.decode(point)
+
+
+class RendererExport(nn.Module):
+    """The neural renderer as the runtime calls it: the raster's ``i_orig`` (B, 4, H, W) float
+    in [0, 1] (RGB + the binary mask as alpha) -> ``rgba`` (B, 4, H, W) in [0, 1], colour =
+    (alpha I_orig + beta I_corr) / max(F, eps) and A = F, ready for any background. With
+    ``with_plate`` it also takes ``i_backg`` (B, 3, H, W) and gives ``i_out``, the paper's
+    composite over that plate. Border smoothing, tanh, softmax and the composite are all in
+    the graph."""
+
+    def __init__(self, renderer: NeuralRenderer, *, with_plate: bool = False) -> None:
+        super().__init__()
+        self.renderer = renderer
+        self.with_plate = with_plate
+
+    def forward(self, i_orig: torch.Tensor, *plate: torch.Tensor):
+        out = self.renderer(i_orig)
+        if not self.with_plate:
+            return rgba(out)
+        return rgba(out), composite(out, plate[0])

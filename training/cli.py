@@ -15,6 +15,8 @@ Subcommands:
   three stages from ``artifacts/face/params.npz``; ``avatar animation-artifacts --run RUN
   --ablation RUN_NO_STYLE --data DIR`` evaluates it and writes ``artifacts/animation`` (weights,
   presets, style map; docs/animation.md).
+* ``avatar render-pairs``, ``train-renderer``, ``renderer-info`` and ``renderer-artifacts``:
+  the neural renderer (``training/cli_renderer.py``, docs/renderer.md).
 * ``avatar visemes "Hello world" [--json] [--rate 1.0]`` prints the normalized text, the timed
   phonemes of the duration model and the viseme of each 25 fps frame (docs/text.md).
 * ``avatar tts "Hello" -o hello.wav --timings hello.json [--voice en-us --rate 1.0 --pitch 50]``
@@ -379,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="artifact folder (artifacts/animation)")
     p.add_argument("--docs", help="also write the style map, 2D plot and loss curves here")
     p.set_defaults(func=_animation_artifacts)
+    from training.cli_renderer import add_renderer_commands
+
+    add_renderer_commands(sub)
     return parser
 
 

@@ -270,3 +270,114 @@ ANIMATION_PRESETS: dict[str, AnimationTrainConfig] = {
         autocast_bf16=False,
     ),
 }
+
+
+# --- The neural renderer (paper Sec. 3.1, training/models/renderer_unet.py) ---
+
+
+@dataclass(frozen=True)
+class RendererNetConfig:
+    """``NeuralRenderer``'s constructor arguments. FLOPs and parameters of each preset are in
+    docs/renderer.md (``avatar renderer-info`` prints them)."""
+
+    levels: int = 5
+    """Resolution levels (paper: 5)."""
+    filters: int = 12
+    """Channels at the first level, doubling per level (paper: 64)."""
+    factor: int = 4
+    """Spatial down-sampling per level (paper: "a scaling factor of 4 (instead of 2)": we read
+    it as the pooling factor, since channel growth is separately "64 filters (instead of 32)"
+    and a U-Net's conventional factor 2 is its pooling; at 256^2 five levels end at 1x1)."""
+    max_filters: int = 0
+    """Cap of the per-level width (0: none)."""
+    head: str = "weights"
+    """"weights": the paper's alpha/beta/gamma head; "direct": the ablation without the explicit
+    beta weighting (the net predicts the foreground colour itself)."""
+    border_sigma: float = 1.0
+    """Gaussian sigma in pixels of the smoothing of I_orig at the head's border."""
+
+
+@dataclass(frozen=True)
+class RendererTrainConfig:
+    """One neural-renderer run (paper Sec. 3.1: losses, weights, ramp, optimizer, batch)."""
+
+    net: RendererNetConfig = field(default_factory=RendererNetConfig)
+    steps: int = 6500
+    """Optimizer steps (paper: 30 epochs, ~93k iterations; the cpu preset stops 500 steps
+    after the ramp of w_bin and w_adv ends: what 2 cores allow for a run and two ablations in
+    one session, see docs/renderer.md)."""
+    batch: int = 4
+    """Frames per batch (paper: 4)."""
+    lr: float = 1e-4
+    """Adam learning rate (paper: 1e-4, default betas)."""
+    gamma: float = 0.95
+    """Exponential schedule factor (paper: 0.95), applied every ``decay_every`` steps (the
+    paper's per-epoch step is ~3100 iterations)."""
+    decay_every: int = 1000
+    disc_lr: float = 1e-4
+    """Adam learning rate of the patch discriminator (betas 0.5, 0.999)."""
+    disc_channels: tuple[int, ...] = (32, 64, 128)
+    w_vgg: float = 1.0
+    w_adv: float = 0.1
+    w_pri: float = 0.1
+    w_bin: float = 0.1
+    w_reg: float = 0.001
+    ramp_start: int = 5000
+    """w_bin and w_adv are 0 before this step (paper: 5000) ..."""
+    ramp_end: int = 6000
+    """... and reach their value here (paper: 6000)."""
+    erode_px: int = 3
+    """Radius of the erosion of the raster mask for E_pri, in pixels at 256^2 (scaled)."""
+    dilate_px: int = 12
+    """Radius of the dilation; must exceed how far hair reaches past the mesh (9 px at 256^2)."""
+    aug_scale: float = 0.1
+    """Random scale in [1 - s, 1 + s] ..."""
+    aug_rotate_deg: float = 8.0
+    """... rotation in +-deg ..."""
+    aug_translate: float = 0.08
+    """... and translation in +- this fraction of the frame (paper: random scale, rotation and
+    translation)."""
+    vgg_weights: str = ""
+    """A torchvision VGG-16 weights file for E_vgg; empty: the pyramid SSIM + L1 substitute."""
+    holdout_camera: str = ""
+    """A capture camera kept out of training (for real captures with no extra view)."""
+    val_frames: int = 48
+    """Validation frames scored at every checkpoint (spread over the cameras)."""
+    log_every: int = 50
+    checkpoint_every: int = 500
+    seed: int = 0
+    autocast_bf16: bool = True
+    """bf16 autocast + channels_last (AMX): about half the step time on this CPU."""
+
+
+RENDERER_PRESETS: dict[str, RendererTrainConfig] = {
+    "paper": RendererTrainConfig(net=RendererNetConfig(filters=64), steps=93000, decay_every=3100,
+                                 disc_channels=(64, 128, 256)),
+    "cpu": RendererTrainConfig(),
+    "tiny": RendererTrainConfig(
+        net=RendererNetConfig(levels=3, filters=4, factor=2), steps=2, batch=2,
+        disc_channels=(4, 8), ramp_start=0, ramp_end=1, val_frames=4, log_every=1,
+        checkpoint_every=1, autocast_bf16=False,
+    ),
+}
+
+#: The paper's ablations (Fig. 8), each a change of the run config with the same budget.
+RENDERER_ABLATIONS: dict[str, dict[str, Any]] = {
+    "no-mask-reg": {"w_pri": 0.0, "w_bin": 0.0},
+    "direct": {"net": {"head": "direct"}},
+}
+
+
+def renderer_preset(name: str, *, ablation: str = "", **overrides: Any) -> RendererTrainConfig:
+    """The renderer preset ``name``, with an ablation (``RENDERER_ABLATIONS``) and top-level
+    overrides applied."""
+    config = _preset(RENDERER_PRESETS, "renderer", name, overrides)
+    if ablation:
+        if ablation not in RENDERER_ABLATIONS:
+            raise KeyError(f"unknown renderer ablation {ablation!r}; choose one of "
+                           f"{', '.join(RENDERER_ABLATIONS)}")
+        change = dict(RENDERER_ABLATIONS[ablation])
+        if "net" in change:
+            change["net"] = replace(config.net, **change["net"])
+        config = replace(config, **change)
+    return config

@@ -17,15 +17,12 @@ size are logged at every checkpoint; the full evaluation is ``training/evaluate/
 from __future__ import annotations
 
 import math
-import sys
-import time
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from avatar_runtime.render.head import HeadModel
 from training.checkpoints import (
@@ -39,6 +36,7 @@ from training.data.dataset import CaptureDataset
 from training.data.face_frames import RegionFrames, load_region
 from training.models.face_vae import REGIONS, FaceVAE, b_owners, kl_divergence, working_shape
 from training.models.patch_discriminator import PatchDiscriminator, lsgan_d_loss, lsgan_g_loss
+from training.step_loop import check_resume, run_steps
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("l1", "b_mse", "kl", "adv_g", "adv_d")
@@ -133,19 +131,9 @@ class RegionTrainer:
         if not has_checkpoint(self.out_dir, CHECKPOINT):
             return False
         weights, meta, state = load_checkpoint(self.out_dir, CHECKPOINT, train_state=True)
-        if meta["data_hash"] != self.data_hash:
-            raise ValueError(
-                f"{self.out_dir} was trained on other data ({meta['data_hash'][:12]}...); "
-                "use a new run directory or --fresh"
-            )
-        saved, ours = to_dict(face_config_from_dict(meta["config"])), to_dict(self.config)
-        # How often to log and save does not change the result, so it may change on resume.
-        diff = sorted(k for k in ours if saved.get(k) != ours[k] and k not in _RESUME_FREE)
-        if diff:
-            raise ValueError(
-                f"{self.out_dir} was trained with another config (differs in {', '.join(diff)}); "
-                "train with the same config, or start again with --fresh"
-            )
+        check_resume(self.out_dir, meta, self.data_hash,
+                     to_dict(face_config_from_dict(meta["config"])), to_dict(self.config),
+                     _RESUME_FREE)
         self.model.load_state_dict({k[4:]: v for k, v in weights.items() if k[:4] == "vae."})
         self.disc.load_state_dict({k[5:]: v for k, v in weights.items() if k[:5] == "disc."})
         self.opt.load_state_dict(state["opt"])
@@ -230,35 +218,9 @@ class RegionTrainer:
     def run(self, *, progress: bool = True) -> dict[str, float]:
         """Train to ``config.steps``; returns the final validation metrics."""
         c = self.config
-        sums = dict.fromkeys(LOSS_TERMS, 0.0)
-        count = 0
-        bar = tqdm(total=c.steps, initial=self.step, desc=f"face/{self.region}", unit="step",
-                   disable=not progress, mininterval=5.0, file=sys.stderr, dynamic_ncols=True)
-        metrics = self.validate() if self.step >= c.steps else {}
-        while self.step < c.steps:
-            t0 = time.perf_counter()
-            losses = self.train_step()
-            self.train_s += time.perf_counter() - t0
-            for k, v in losses.items():
-                if not math.isfinite(v):
-                    raise FloatingPointError(f"face/{self.region}: {k} = {v} at step {self.step}")
-                sums[k] += v
-            count += 1
-            bar.update(1)
-            if self.step % c.log_every == 0 or self.step == c.steps:
-                self.history["step"].append(self.step)
-                for k in LOSS_TERMS:
-                    self.history[k].append(sums[k] / count)
-                bar.set_postfix(l1=f"{sums['l1'] / count:.4f}", b=f"{sums['b_mse'] / count:.4f}")
-                sums, count = dict.fromkeys(LOSS_TERMS, 0.0), 0
-            if self.step % c.checkpoint_every == 0 or self.step == c.steps:
-                metrics = self.validate()
-                self.val_history["step"].append(self.step)
-                for k, v in metrics.items():
-                    self.val_history[k].append(v)
-                self.save(metrics)
-        bar.close()
-        return metrics
+        return run_steps(self, steps=c.steps, log_every=c.log_every,
+                         checkpoint_every=c.checkpoint_every, terms=LOSS_TERMS,
+                         name=f"face/{self.region}", shown=("l1", "b_mse"), progress=progress)
 
 
 def plot_losses(history: dict, val_history: dict, path: Path, title: str) -> None:

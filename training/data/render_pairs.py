@@ -1,0 +1,242 @@
+"""The neural renderer's training pairs: I_orig at every capture camera, beside the captured frames.
+
+I_orig is what serving will feed the U-Net: each frame's 518 face parameters (``params.npz`` of
+the face artifacts) go through the committed face decoders to b and the dynamic textures, and
+*our* rasterizer (``avatar_runtime/render/raster.py``) draws them at the capture camera, so
+training and serving see the same pixels (the renderer also learns to hide the face model's
+reconstruction error). ``build_render_pairs`` writes, into ``out``:
+
+* ``{take}/iorig_{camera}.npy``: (T, H, W, 4) uint8, RGB + the binary raster mask as alpha;
+* ``heldout/``: a camera angle no training camera has (``HELDOUT_YAW_DEG`` degrees yaw,
+  ``HELDOUT_PITCH_DEG`` pitch), captured by the synthetic actor's rig over the validation frames:
+  ``frames.npy``, ``masks.npy`` (ground truth, evaluation only), ``iorig.npy``,
+  ``background.png`` and ``camera.json``. A real capture has no such extra view; there,
+  evaluate on a camera left out of training instead (``--holdout-camera`` of the trainer);
+* ``pairs.json``: the data and face-artifact hashes, cameras and frame counts.
+
+The captured frames and plates stay in the capture dataset; ``RenderPairs`` reads both.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from avatar_runtime.render.camera import PinholeCamera
+from training.data.dataset import CaptureDataset, DatasetError, sha256_file
+from training.face_params import POSE, Z_EYES, Z_MOUTH, load_params
+
+PAIRS = "pairs.json"
+HELDOUT = "heldout"
+HELDOUT_NAME = "cam_heldout"
+HELDOUT_YAW_DEG = 22.5
+"""Half-way between the frontal and a 45-degree camera."""
+HELDOUT_PITCH_DEG = 10.0
+"""Looking down a little: no training camera is above eye level."""
+_CHUNK = 64
+
+
+def heldout_camera(size: int) -> PinholeCamera:
+    """The held-out view: the rig's framing at ``HELDOUT_YAW_DEG`` yaw, ``HELDOUT_PITCH_DEG``
+    above eye level."""
+    from training.data.rig import EYE_HEIGHT, FOV_Y_DEG, TARGET
+
+    yaw, pitch, dist = np.radians(HELDOUT_YAW_DEG), np.radians(HELDOUT_PITCH_DEG), 0.62
+    eye = TARGET + dist * np.array([np.sin(yaw) * np.cos(pitch), np.sin(pitch),
+                                    np.cos(yaw) * np.cos(pitch)])
+    eye[1] += EYE_HEIGHT - TARGET[1]
+    return PinholeCamera.look_at(eye, TARGET, size=size, fov_y_deg=FOV_Y_DEG)
+
+
+@torch.no_grad()
+def decode_params(x: np.ndarray, mouth, eyes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(b (N, 6), mouth (N, h, w, 3) uint8, eyes (N, h, w, 3) uint8) of parameters (N, 518)."""
+    xt = torch.from_numpy(np.ascontiguousarray(x, np.float32))
+    b_m, tex_m = mouth.decode_full(xt[:, Z_MOUTH])
+    b_e, tex_e = eyes.decode_full(xt[:, Z_EYES])
+
+    def u8(t: torch.Tensor) -> np.ndarray:
+        return (t.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+
+    return (b_m + b_e).numpy(), u8(tex_m), u8(tex_e)
+
+
+def _rasterize(raster, cameras: dict[str, PinholeCamera], x: np.ndarray, mouth, eyes,
+               out: dict[str, np.ndarray]) -> None:
+    """Decode ``x`` once per chunk and draw it from every camera into ``out[camera]``."""
+    for i in range(0, len(x), _CHUNK):
+        j = min(i + _CHUNK, len(x))
+        b, tm, te = decode_params(x[i:j], mouth, eyes)
+        for name, cam in cameras.items():
+            raster.set_camera(cam)
+            out[name][i:j] = raster.render_batch(b, x[i:j, POSE], mouth=tm, eyes=te).rgba
+
+
+def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
+                       heldout: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Render I_orig for every frame and capture camera of ``data`` with the face artifacts in
+    ``face`` (and, for a synthetic dataset, the held-out view); returns the ``pairs.json`` doc.
+
+    Raises:
+        DatasetError: the face parameters were encoded from another dataset.
+    """
+    from avatar_runtime.render.raster import RasterThread
+    from training.head.build import build_head
+    from training.train_face import load_face_model
+
+    t0 = time.perf_counter()
+    ds, out = CaptureDataset(data), Path(out)
+    params = load_params(Path(face) / "params.npz")
+    if params.data_hash != ds.content_hash:
+        raise DatasetError(f"{face}/params.npz was encoded from another dataset than {data}")
+    mouth, _ = load_face_model(face, "mouth")
+    eyes, _ = load_face_model(face, "eyes")
+    head, atlas, _ = build_head()
+    size = ds.size
+    doc: dict[str, Any] = {
+        "format": "avatar-render-pairs/1", "data_hash": ds.content_hash, "size": size,
+        "face_params_sha256": sha256_file(Path(face) / "params.npz"),
+        "cameras": list(ds.cameras), "takes": {},
+    }  # fmt: skip
+    first = next(iter(ds.cameras.values()))
+    bar = tqdm(total=sum(t["n_frames"] for t in ds.manifest["takes"]), unit="frame",
+               desc="render-pairs", disable=not progress, mininterval=5.0, file=sys.stderr)
+    with RasterThread(head, atlas, first, (size, size)) as raster:
+        doc["gl_renderer"] = raster.renderer
+        for take in ds.takes():
+            (out / take.name).mkdir(parents=True, exist_ok=True)
+            paths = {c: out / take.name / f"iorig_{c}.npy" for c in ds.cameras}
+            arrays = {c: np.lib.format.open_memmap(p.with_suffix(".tmp.npy"), "w+", np.uint8,
+                                                   (take.n_frames, size, size, 4))
+                      for c, p in paths.items()}
+            _rasterize(raster, ds.cameras, params.x[take.name], mouth, eyes, arrays)
+            for c, p in paths.items():
+                arrays[c].flush()
+                p.with_suffix(".tmp.npy").replace(p)
+            del arrays
+            bar.update(take.n_frames)
+            doc["takes"][take.name] = take.n_frames
+        if heldout:
+            doc["heldout"] = _heldout(ds, params.x, raster, mouth, eyes, head, atlas, out)
+    bar.close()
+    doc["build_seconds"] = round(time.perf_counter() - t0, 1)
+    (out / PAIRS).write_text(json.dumps(doc, indent=1))
+    return doc
+
+
+def _heldout(ds: CaptureDataset, x: dict[str, np.ndarray], raster, mouth, eyes, head, atlas,
+             out: Path) -> dict[str, Any]:
+    """Capture the validation frames from the held-out view (synthetic datasets only)."""
+    from PIL import Image
+
+    from training.data.capture import CaptureRig
+
+    cfg = ds.manifest.get("config", {})
+    if "seed" not in cfg or "detail" not in cfg:
+        raise DatasetError(f"{ds.root} is not a synthetic dataset: it has no held-out view to "
+                           "render; pass heldout=False and hold out a capture camera instead")
+    (v_take, v_n), = [(t, s.stop) for t, s in ds.split()[1]]
+    take = ds.take(v_take)
+    cam = heldout_camera(ds.size)
+    d = out / HELDOUT
+    d.mkdir(parents=True, exist_ok=True)
+    frames = np.empty((v_n, ds.size, ds.size, 3), np.uint8)
+    masks = np.empty((v_n, ds.size, ds.size), bool)
+    with CaptureRig(head, atlas, {HELDOUT_NAME: cam}, size=ds.size, seed=int(cfg["seed"]),
+                    detail=float(cfg["detail"])) as rig:
+        for i in range(0, v_n, _CHUNK):
+            j = min(i + _CHUNK, v_n)
+            got = rig.capture(take.b[i:j], take.pose[i:j], np.asarray(take.mouth[i:j]),
+                              np.asarray(take.eyes[i:j]))[HELDOUT_NAME]
+            frames[i:j], masks[i:j] = got
+        Image.fromarray(rig.backgrounds[HELDOUT_NAME]).save(d / "background.png")
+    iorig = np.empty((v_n, ds.size, ds.size, 4), np.uint8)
+    _rasterize(raster, {HELDOUT_NAME: cam}, x[v_take][:v_n], mouth, eyes, {HELDOUT_NAME: iorig})
+    np.save(d / "frames.npy", frames)
+    np.save(d / "masks.npy", masks)
+    np.save(d / "iorig.npy", iorig)
+    (d / "camera.json").write_text(json.dumps(cam.as_dict(), indent=1))
+    return {"take": v_take, "frames": v_n, "yaw_deg": HELDOUT_YAW_DEG,
+            "pitch_deg": HELDOUT_PITCH_DEG}
+
+
+class RenderPairs:
+    """Frames of the renderer's training pairs: I_orig, the captured frame and the camera's
+    clean plate, over the frame ranges ``ranges`` (``CaptureDataset.split``) of ``cameras``.
+
+    Raises:
+        DatasetError: the pairs were rendered from another dataset, or a file is missing.
+    """
+
+    def __init__(self, pairs: str | Path, ds: CaptureDataset, ranges: list[tuple[str, slice]],
+                 cameras: list[str]) -> None:
+        pairs = Path(pairs)
+        try:
+            doc = json.loads((pairs / PAIRS).read_text())
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"{pairs / PAIRS} is missing or not JSON (run avatar "
+                               f"render-pairs first): {exc}") from exc
+        if doc.get("data_hash") != ds.content_hash:
+            raise DatasetError(f"{pairs} was rendered from another dataset than {ds.root}")
+        self.doc = doc
+        self.sources: list[tuple[np.ndarray, np.ndarray, np.ndarray, str, str, int]] = []
+        starts = [0]
+        for cam in cameras:
+            plate = ds.background(cam)
+            for take_name, sl in ranges:
+                iorig = np.load(pairs / take_name / f"iorig_{cam}.npy", mmap_mode="r")
+                frames = ds.take(take_name).frames(cam)
+                self.sources.append((iorig, frames, plate, take_name, cam, sl.start))
+                starts.append(starts[-1] + sl.stop - sl.start)
+        self._starts = np.array(starts)
+        self._ds = ds
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def locate(self, i: int) -> tuple[int, int]:
+        """(source index, frame index within its take) of pair ``i``."""
+        s = int(np.searchsorted(self._starts, i, side="right") - 1)
+        return s, self.sources[s][5] + i - int(self._starts[s])
+
+    def get(self, indices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(I_orig (B, H, W, 4), captured (B, H, W, 3), plate (B, H, W, 3)), all uint8."""
+        rows = [self.locate(int(i)) for i in indices]
+        iorig = np.stack([self.sources[s][0][f] for s, f in rows])
+        frames = np.stack([self.sources[s][1][f] for s, f in rows])
+        plates = np.stack([self.sources[s][2] for s, _ in rows])
+        return iorig, frames, plates
+
+    def true_masks(self, indices) -> np.ndarray:
+        """(B, H, W) bool ground-truth masks (evaluation only)."""
+        out = []
+        for i in indices:
+            s, f = self.locate(int(i))
+            _, _, _, take, cam, _ = self.sources[s]
+            out.append(self._ds.take(take).masks(cam, slice(f, f + 1))[0])
+        return np.stack(out)
+
+
+def heldout_view(pairs: str | Path) -> dict[str, np.ndarray]:
+    """The held-out view's arrays: ``iorig``, ``frames``, ``masks`` and ``plate``.
+
+    Raises:
+        DatasetError: the pairs have no held-out view.
+    """
+    from PIL import Image
+
+    d = Path(pairs) / HELDOUT
+    if not (d / "iorig.npy").is_file():
+        raise DatasetError(f"{pairs} has no held-out view (built with heldout=False?)")
+    with Image.open(d / "background.png") as im:
+        plate = np.asarray(im.convert("RGB"), np.uint8).copy()
+    return {"iorig": np.load(d / "iorig.npy", mmap_mode="r"),
+            "frames": np.load(d / "frames.npy", mmap_mode="r"),
+            "masks": np.load(d / "masks.npy", mmap_mode="r"), "plate": plate}
