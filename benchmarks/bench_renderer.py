@@ -116,7 +116,8 @@ def bench_profile(name: str, model: NeuralRenderer, args, tmp: Path, evals, cali
             "fp32": (fp32, ort.GraphOptimizationLevel.ORT_ENABLE_ALL),
             "fp32-basic": (fp32, ort.GraphOptimizationLevel.ORT_ENABLE_BASIC),
         }
-        feeds_cal = [{k: _resize(v, size) for k, v in f.items()} for f in calib[:args.calib]]
+        n_cal = args.calib if name == "cpu" else args.paper_calib
+        feeds_cal = [{k: _resize(v, size) for k, v in f.items()} for f in calib[:n_cal]]
         variants["int8-qdq"] = (quantize_renderer(fp32, d / "int8.onnx", feeds_cal),
                                 ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
         variants["fp16"] = (_fp16_export(model, d, size), ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
@@ -131,10 +132,13 @@ def bench_profile(name: str, model: NeuralRenderer, args, tmp: Path, evals, cali
                 continue
             feeds = {"i_orig": np.random.rand(1, 4, size, size).astype(dtype),
                      "i_backg": np.random.rand(1, 3, size, size).astype(dtype)}
+            frames = args.frames if name == "cpu" else args.paper_frames
             try:
                 for threads in args.threads:
                     sess = _session(path, threads, level)
-                    row[f"ms_{threads}t"] = _ms(sess, feeds, args.frames, args.warmup)
+                    row[f"ms_{threads}t"] = _ms(sess, feeds, frames, args.warmup)
+                if variant == "fp16":
+                    row["casts_inserted"] = _casts(path, d)
                 if evals and size == args.eval_size:
                     row["psnr"] = _psnr(_session(path, max(args.threads), level), evals, dtype)
             except Exception as exc:  # onnxruntime refuses some fp16 graphs on CPU: say so
@@ -142,6 +146,19 @@ def bench_profile(name: str, model: NeuralRenderer, args, tmp: Path, evals, cali
             rows.append(row)
             print(_line(row), flush=True)
     return rows
+
+
+def _casts(path: Path, tmp: Path) -> int:
+    """Cast nodes in the graph onnxruntime actually runs: where its CPU provider has no fp16
+    kernel it inserts casts to fp32 around the op."""
+    import onnx
+
+    so = ort.SessionOptions()
+    so.optimized_model_filepath = str(tmp / "fp16.optimized.onnx")
+    so.log_severity_level = 3
+    ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    graph = onnx.load(so.optimized_model_filepath).graph
+    return sum(n.op_type == "Cast" for n in graph.node)
 
 
 def _resize(a: np.ndarray, size: int) -> np.ndarray:
@@ -156,6 +173,8 @@ def _line(row: dict) -> str:
     ms = ", ".join(f"{k[3:]} {v:.1f} ms" for k, v in row.items() if k.startswith("ms_"))
     psnr = f", PSNR {row['psnr']:.2f} dB" if "psnr" in row else ""
     err = f" ({row['error']})" if "error" in row else ""
+    if "casts_inserted" in row:
+        err += f" ({row['casts_inserted']} Cast nodes in the optimized graph)"
     head = f"{row['profile']} {row['size']}^2 {row['variant']}: {row['gflop']:.2f} GFLOP"
     return f"{head}, {ms}{psnr}{err}"
 
@@ -168,7 +187,10 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--frames", type=int, default=20)
-    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--paper-frames", type=int, default=5,
+                        help="timed frames of the paper profile (about 1 s each at 512^2)")
+    parser.add_argument("--paper-calib", type=int, default=8)
+    parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--eval", type=int, default=60, help="held-out frames for PSNR")
     parser.add_argument("--eval-size", type=int, default=256)
     parser.add_argument("--calib", type=int, default=32, help="int8 calibration frames")

@@ -109,6 +109,3 @@ def add_renderer_commands(sub) -> None:
     p.add_argument("--out", default="artifacts/renderer", help="artifact folder")
     p.add_argument("--docs", help="also write the figures and loss curves here")
     p.set_defaults(func=_renderer_artifacts)
-
-
-

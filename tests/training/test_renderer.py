@@ -259,3 +259,24 @@ def test_train_refuses_pairs_of_another_dataset(tiny_pairs, tmp_path) -> None:
     (other / "pairs.json").write_text(json.dumps({**doc, "data_hash": "0" * 64}))
     assert main(["train-renderer", "--data", str(data), "--pairs", str(other), "--out",
                  str(tmp_path / "run"), "--config", "tiny", "--no-progress"]) == 1
+
+
+@pytest.mark.gl
+def test_resume_continues_exactly(tiny_pairs, tmp_path) -> None:
+    from training.checkpoints import load_checkpoint
+    from training.train_renderer import train_renderer
+
+    data, pairs = tiny_pairs
+    config = renderer_preset("tiny", steps=3)
+    train_renderer(data, pairs, tmp_path / "whole", config, progress=False)
+    train_renderer(data, pairs, tmp_path / "cut", renderer_preset("tiny", steps=1),
+                   progress=False)
+    train_renderer(data, pairs, tmp_path / "cut", config, progress=False)
+    a, meta_a, _ = load_checkpoint(tmp_path / "whole", "last")
+    b, meta_b, _ = load_checkpoint(tmp_path / "cut", "last")
+    assert meta_a["step"] == meta_b["step"] == 3
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    with pytest.raises(ValueError, match="another config"):
+        train_renderer(data, pairs, tmp_path / "cut", renderer_preset("tiny", lr=1.0),
+                       progress=False)
