@@ -7,7 +7,7 @@ intra-op threads, it times ms per frame (median of ``--frames`` after warm-up) o
 * ``fp32``: ``ORT_ENABLE_ALL`` (which includes ORT's NCHWc layout transform), the baseline;
 * ``fp32-basic``: ``ORT_ENABLE_BASIC`` only (what graph optimization and layout are worth);
 * ``int8-qdq``: static int8 quantization, QDQ format (``exporters.renderer.quantize_renderer``,
-  calibrated on 32 training frames);
+  calibrated on 32 training frames); ``int8-qdq-ends-fp32`` keeps the first and last conv float;
 * ``fp16``: the network exported in fp16, if onnxruntime's CPU provider can run it.
 
 For the trained cpu profile, each variant's PSNR of I_out against the captured frames on
@@ -41,6 +41,7 @@ from training.models.renderer_unet import NeuralRenderer, renderer_flops
 from training.train_renderer import load_renderer, split_pairs
 
 MAX_LOSS_DB = 0.3
+MIN_GAIN = 0.15
 
 
 def _session(path: Path, threads: int, level) -> ort.InferenceSession:
@@ -120,6 +121,9 @@ def bench_profile(name: str, model: NeuralRenderer, args, tmp: Path, evals, cali
         feeds_cal = [{k: _resize(v, size) for k, v in f.items()} for f in calib[:n_cal]]
         variants["int8-qdq"] = (quantize_renderer(fp32, d / "int8.onnx", feeds_cal),
                                 ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
+        variants["int8-qdq-ends-fp32"] = (
+            quantize_renderer(fp32, d / "int8e.onnx", feeds_cal, keep_ends=True),
+            ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
         variants["fp16"] = (_fp16_export(model, d, size), ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
         for variant, (path, level) in variants.items():
             dtype = np.float16 if variant == "fp16" else np.float32
@@ -213,21 +217,24 @@ def main() -> None:
             rows += bench_profile(name, m, args, Path(tmp), evals if name == "cpu" else [], calib)
     keep = choose(rows)
     print(f"keep: {keep['variant'] if keep else 'fp32'} (the fastest cpu-profile variant at "
-          f"{args.eval_size}^2 within {MAX_LOSS_DB} dB of fp32)")
+          f"{args.eval_size}^2 within {MAX_LOSS_DB} dB of fp32 and {MIN_GAIN:.0%} faster, "
+          "else fp32)")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine_line(), "rows": rows,
                                                "keep": keep}, indent=1))
 
 
 def choose(rows: list[dict]) -> dict | None:
-    """The fastest (2 threads) cpu-profile variant whose PSNR is within MAX_LOSS_DB of fp32."""
+    """The fastest (most threads) cpu-profile variant whose PSNR is within MAX_LOSS_DB of fp32,
+    if it is at least MIN_GAIN faster than fp32 (run-to-run noise is about +-10 %); else fp32."""
     cands = [r for r in rows if r["profile"] == "cpu" and "psnr" in r and "error" not in r]
     base = next((r for r in cands if r["variant"] == "fp32"), None)
     if base is None:
         return None
     ok = [r for r in cands if r["psnr"] >= base["psnr"] - MAX_LOSS_DB]
     key = max(k for k in base if k.startswith("ms_"))
-    return min(ok, key=lambda r: r[key])
+    best = min(ok, key=lambda r: r[key])
+    return best if best[key] <= (1.0 - MIN_GAIN) * base[key] else base
 
 
 if __name__ == "__main__":

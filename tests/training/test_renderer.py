@@ -55,6 +55,29 @@ def test_softmax_weights_sum_to_one(head) -> None:
         assert out["beta"].abs().max() == 0  # no separate corrective weight
 
 
+def test_channel_softmax_and_both_upsampling_paths() -> None:
+    from training.models.renderer_unet import channel_softmax
+
+    y = torch.randn(2, 3, 5, 7) * 10
+    torch.testing.assert_close(channel_softmax(y), torch.softmax(y, 1))
+    model = _tiny()
+    x = _raster(1, 32)
+    even = model(x)["alpha"]
+    # A size that is not a multiple of factor^(levels-1) resizes to the skips' sizes ...
+    assert model(_raster(1, 30))["alpha"].shape == (1, 1, 30, 30)
+    # ... and on a multiple the constant-factor path is that same nearest resize.
+    import torch.nn.functional as F
+
+    real = F.interpolate
+    try:
+        F.interpolate = lambda t, size=None, scale_factor=None, mode="nearest": real(
+            t, size=tuple(int(s * scale_factor) for s in t.shape[-2:]) if size is None else size,
+            mode=mode)
+        torch.testing.assert_close(model(x)["alpha"], even)
+    finally:
+        F.interpolate = real
+
+
 def test_composite_and_rgba_match_a_numpy_reference() -> None:
     x, plate = _raster(), torch.rand(2, 3, 32, 32)
     out = _tiny()(x)
@@ -157,14 +180,19 @@ def test_export_parity(tmp_path, head, with_plate) -> None:
     import onnx
 
     from avatar_runtime.bundle.onnx_model import OnnxModel
+    from exporters.onnx_export import ExportError, metadata_props
     from exporters.renderer import export_renderer
 
     model = _tiny(head)
     path, report = export_renderer(model, tmp_path, size=32, with_plate=with_plate)
     assert report.max_abs_error <= 1e-4
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
-    assert {"Softmax", "Tanh"} <= ops  # the head and composite are in the graph
-    x, plate = _raster(2, 40), torch.rand(2, 3, 40, 40)  # another size: H, W are symbolic
+    assert {"Exp", "Tanh", "Div"} <= ops  # the head and composite are in the graph
+    assert "Softmax" not in ops  # written as elementwise ops (faster in onnxruntime)
+    assert metadata_props(path)["size_multiple"] == "4"
+    with pytest.raises(ExportError, match="multiples of 4"):
+        export_renderer(model, tmp_path / "odd", size=30)
+    x, plate = _raster(2, 40), torch.rand(2, 3, 40, 40)  # another multiple: H, W are symbolic
     feeds = {"i_orig": x.numpy()} | ({"i_backg": plate.numpy()} if with_plate else {})
     got = OnnxModel(path)(**feeds)
     with torch.no_grad():

@@ -124,12 +124,14 @@ def figure_rows(model: NeuralRenderer, samples: Iterable[tuple[str, np.ndarray, 
 def matte_figure(models: dict[str, NeuralRenderer], labels: dict[str, str],
                  samples: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
                  *, scale: int = 1) -> Image.Image:
-    """Fig. 8: per sample a row with each model's matte F (and the true mask last)."""
-    cols = (*[labels.get(n, n) for n in models], "true mask")
+    """Fig. 8: per sample a row with each model's matte F, then the raster mask and the true
+    mask."""
+    cols = (*[labels.get(n, n) for n in models], "raster mask", "true mask")
     tiles = []
     for label, iorig_u8, _, true in samples:
         iorig = to_tensor(iorig_u8[None])
         row = [_u8(foreground(m.eval()(iorig))[0]) for m in models.values()]
+        row.append(np.repeat(iorig_u8[..., 3:4], 3, axis=2))
         row.append(np.repeat((np.asarray(true, np.uint8) * 255)[..., None], 3, axis=2))
         tiles.append((label, row))
     return _sheet(tiles, cols, scale)

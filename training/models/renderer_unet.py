@@ -64,6 +64,8 @@ class UNet(nn.Module):
         if max_filters:
             widths = [min(w, max_filters) for w in widths]
         self.factor = factor
+        self.size_multiple = factor ** (levels - 1)
+        """Frame sizes divisible by this take the constant-factor up-sampling path."""
         self.down = nn.ModuleList()
         cin = in_channels
         for w in widths:
@@ -84,9 +86,22 @@ class UNet(nn.Module):
                 x = F.max_pool2d(x, self.factor, ceil_mode=True)
             x = block(x)
             skips.append(x)
+        # Sizes that divide evenly (multiples of ``size_multiple``) up-sample by the constant
+        # factor, which onnxruntime keeps in its blocked NCHWc layout (3 ms of 27 at 256^2);
+        # any other size resizes to the skip's size. Both are the same nearest resize. An
+        # exported graph always takes the constant path (the exporter checks the size).
+        if torch.jit.is_tracing():
+            even = True
+        else:
+            h, w = skips[0].shape[-2:]
+            even = h % self.size_multiple == 0 and w % self.size_multiple == 0
         for conv, block, skip in zip(self.up_conv, self.up_block, reversed(skips[:-1]),
                                      strict=True):
-            x = conv(F.interpolate(x, size=skip.shape[-2:], mode="nearest"))
+            if even:
+                x = F.interpolate(x, scale_factor=float(self.factor), mode="nearest")
+            else:
+                x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+            x = conv(x)
             x = block(torch.cat([x, skip], dim=1))
         return self.head(x)
 
@@ -160,7 +175,7 @@ class NeuralRenderer(nn.Module):
             y = self.unet(x)
         y = y.float()
         corr = torch.tanh(y[:, :3])
-        w = torch.softmax(y[:, 3:], dim=1)
+        w = channel_softmax(y[:, 3:])
         if self.head == "weights":
             alpha, beta, gamma = w[:, 0:1], w[:, 1:2], w[:, 2:3]
         else:
@@ -170,6 +185,21 @@ class NeuralRenderer(nn.Module):
         base = i_in if self.head == "weights" else i_corr  # what alpha weighs
         return {"i_in": i_in, "i_corr_raw": corr, "i_corr": i_corr, "base": base,
                 "alpha": alpha, "beta": beta, "gamma": gamma}
+
+
+def channel_softmax(y: torch.Tensor) -> torch.Tensor:
+    """Softmax over the few channels of (B, C, H, W), written with per-channel slices: the
+    same values as ``torch.softmax(y, 1)``, but onnxruntime runs it as elementwise ops instead
+    of a Softmax over a strided axis (3 ms of 27 per 256^2 frame)."""
+    parts = [y[:, k:k + 1] for k in range(y.shape[1])]
+    top = parts[0]
+    for p in parts[1:]:
+        top = torch.maximum(top, p)
+    exps = [torch.exp(p - top) for p in parts]
+    total = exps[0]
+    for e in exps[1:]:
+        total = total + e
+    return torch.cat([e / total for e in exps], dim=1)
 
 
 def foreground(out: dict[str, torch.Tensor]) -> torch.Tensor:
