@@ -215,6 +215,7 @@ def main() -> None:
                 torch.manual_seed(0)
                 m = NeuralRenderer(**to_dict(RENDERER_PRESETS[name].net)).eval()
             rows += bench_profile(name, m, args, Path(tmp), evals if name == "cpu" else [], calib)
+    print(speed_table(rows))
     keep = choose(rows)
     print(f"keep: {keep['variant'] if keep else 'fp32'} (the fastest cpu-profile variant at "
           f"{args.eval_size}^2 within {MAX_LOSS_DB} dB of fp32 and {MIN_GAIN:.0%} faster, "
@@ -222,6 +223,19 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": machine_line(), "rows": rows,
                                                "keep": keep}, indent=1))
+
+
+def speed_table(rows: list[dict]) -> str:
+    """The figures as a markdown table (docs/renderer.md)."""
+    lines = ["| profile | size | variant | GFLOP | ms 1 thread | ms 2 threads | PSNR (dB) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cells = [f"{r[k]:.1f}" if k in r else "-" for k in ("ms_1t", "ms_2t")]
+        psnr = f"{r['psnr']:.2f}" if "psnr" in r else "-"
+        note = f" ({r['error']})" if "error" in r else ""
+        lines.append(f"| {r['profile']} | {r['size']}² | {r['variant']}{note} | {r['gflop']:.2f} "
+                     f"| {cells[0]} | {cells[1]} | {psnr} |")
+    return "\n".join(lines)
 
 
 def choose(rows: list[dict]) -> dict | None:

@@ -35,7 +35,7 @@ LABELS = {"raster": "raw raster + binary mask", "ours": "ours (alpha/beta/gamma 
           "no-mask-reg": "ablation: no E_pri, E_bin", "direct": "ablation: no beta weighting"}
 
 
-def _loaders(ds: CaptureDataset, val: RenderPairs, held: dict[str, np.ndarray]):
+def _loaders(val: RenderPairs, held: dict[str, np.ndarray]):
     def load_val(rows):
         iorig, frames, plates = val.get(rows)
         return iorig, frames, plates, val.true_masks(rows)
@@ -75,7 +75,7 @@ def write_renderer_artifacts(data: str | Path, pairs: str | Path, run: str | Pat
     config = config_from_dict(RendererTrainConfig, meta["config"])
     _, val = split_pairs(pairs, ds, config)
     held = heldout_view(pairs)
-    load_val, load_held = _loaders(ds, val, held)
+    load_val, load_held = _loaders(val, held)
     results = {"held-out frames": evaluate_set(models, load_val, len(val)),
                "held-out camera": evaluate_set(models, load_held, len(held["iorig"]))}
     rows = np.linspace(0, len(val) - 1, 32).round().astype(int)
@@ -90,6 +90,7 @@ def write_renderer_artifacts(data: str | Path, pairs: str | Path, run: str | Pat
     out.mkdir(parents=True, exist_ok=True)
     weights = {f"net.{k}": v for k, v in model.state_dict().items()}
     keep = {k: v for k, v in meta.items() if k not in ("history", "val_history")}
+    keep["weights_dtype"], keep["fp16_max_abs_error"] = doc["weights_dtype"], err16
     keep["parameters"] = parameter_count(model)
     keep["gflop_per_frame"] = {str(s): renderer_flops(model, s) / 1e9 for s in (256, 512)}
     save_checkpoint(out, "renderer", weights, {**keep, "eval": doc}, dtype=dtype)

@@ -97,7 +97,9 @@ class RendererTrainer:
         train, val: the pairs to train on and to score at checkpoints.
         out_dir: the run directory.
         data_hash: the dataset's content hash, for the meta.
-        val_masks: (V, H, W) bool ground-truth masks of ``val_rows`` (matte IoU).
+
+    ``val_frames`` validation pairs, evenly spaced, are scored at every checkpoint against
+    their ground-truth masks (read once here; evaluation only).
     """
 
     def __init__(self, config: RendererTrainConfig, train: RenderPairs, val: RenderPairs,

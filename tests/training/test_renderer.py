@@ -269,6 +269,14 @@ def test_tiny_profile_trains_two_steps_resumes_and_exports(tiny_pairs, tmp_path,
         assert set(evaluation["results"][set_name]) == {"raster", "ours", "direct"}
         assert evaluation["results"][set_name]["raster"]["iou"] > 0.5
     model, _ = load_renderer(out, "renderer")
+    from training.renderer_artifacts import FP16_TOLERANCE
+
+    weights, art, _ = load_checkpoint(out, "renderer")
+    assert not any(k.startswith("disc.") for k in weights)
+    half = art["fp16_max_abs_error"] <= FP16_TOLERANCE
+    assert art["weights_dtype"] == ("float16" if half else "float32")
+    assert {v.dtype for v in weights.values()} == {torch.float16 if half else torch.float32}
+    assert art["parameters"] == parameter_count(model) and "eval" in art
     assert (tmp_path / "docs" / "fig4.jpg").is_file()
     assert (tmp_path / "docs" / "ablation_mattes.jpg").is_file()
     assert export_main(["renderer", "--artifacts", str(out), "--out", str(tmp_path / "onnx")]) == 0

@@ -187,16 +187,21 @@ class RenderPairs:
             raise DatasetError(f"{pairs} was rendered from another dataset than {ds.root}")
         self.doc = doc
         self.sources: list[tuple[np.ndarray, np.ndarray, np.ndarray, str, str, int]] = []
+        """Per (camera, frame range): (I_orig, frames, plate, take, camera, first frame)."""
+        self._takes = {name: ds.take(name) for name, _ in ranges}
         starts = [0]
         for cam in cameras:
             plate = ds.background(cam)
             for take_name, sl in ranges:
-                iorig = np.load(pairs / take_name / f"iorig_{cam}.npy", mmap_mode="r")
-                frames = ds.take(take_name).frames(cam)
+                path = pairs / take_name / f"iorig_{cam}.npy"
+                if not path.is_file():
+                    raise DatasetError(f"{path} is missing: the pairs are incomplete "
+                                       "(run avatar render-pairs again)")
+                iorig = np.load(path, mmap_mode="r")
+                frames = self._takes[take_name].frames(cam)
                 self.sources.append((iorig, frames, plate, take_name, cam, sl.start))
                 starts.append(starts[-1] + sl.stop - sl.start)
         self._starts = np.array(starts)
-        self._ds = ds
 
     def __len__(self) -> int:
         return int(self._starts[-1])
@@ -220,7 +225,7 @@ class RenderPairs:
         for i in indices:
             s, f = self.locate(int(i))
             _, _, _, take, cam, _ = self.sources[s]
-            out.append(self._ds.take(take).masks(cam, slice(f, f + 1))[0])
+            out.append(self._takes[take].masks(cam, slice(f, f + 1))[0])
         return np.stack(out)
 
 
