@@ -127,3 +127,18 @@ def merge_params(base: FaceParams, extra: FaceParams) -> FaceParams:
     digest = hashlib.sha256(f"{base.data_hash}+{extra.data_hash}".encode()).hexdigest()
     return FaceParams({**base.x, **extra.x}, {**base.visemes, **extra.visemes}, base.validation,
                       base.fps, digest)
+
+
+@torch.no_grad()
+def decode_params(x: np.ndarray, mouth: FaceVAE, eyes: FaceVAE
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the rasterizer draws for parameters x (N, 518): (b (N, 6), mouth (N, h, w, 3) uint8,
+    eyes (N, h, w, 3) uint8), both regions' decoders as the runtime runs them."""
+    xt = torch.from_numpy(np.ascontiguousarray(x, np.float32))
+    b_m, tex_m = mouth.decode_full(xt[:, Z_MOUTH])
+    b_e, tex_e = eyes.decode_full(xt[:, Z_EYES])
+
+    def u8(t: torch.Tensor) -> np.ndarray:
+        return (t.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
+
+    return (b_m + b_e).numpy(), u8(tex_m), u8(tex_e)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from training.checkpoints import save_checkpoint
+from training.configs import RendererTrainConfig, config_from_dict
 from training.data.dataset import CaptureDataset
 from training.data.render_pairs import RenderPairs, heldout_view
 from training.evaluate.render_eval import evaluate_set, figure_rows, matte_figure, scores_table
@@ -70,8 +71,6 @@ def write_renderer_artifacts(data: str | Path, pairs: str | Path, run: str | Pat
     metas = {"ours": meta}
     for name, path in ablations.items():
         models[name], metas[name] = load_renderer(path)
-    from training.configs import RendererTrainConfig, config_from_dict
-
     config = config_from_dict(RendererTrainConfig, meta["config"])
     _, val = split_pairs(pairs, ds, config)
     held = heldout_view(pairs)

@@ -1,10 +1,14 @@
-"""The step loop the image trainers share (face VAEs, neural renderer).
+"""The step loop and checkpoint state the image trainers share (face VAEs, neural renderer).
 
 A trainer has ``step``, ``train_s``, ``history`` (``{"step": [...], term: [...]}``),
 ``val_history``, ``train_step() -> {term: float}``, ``validate() -> {metric: float}`` and
 ``save(metrics)``; ``run_steps`` trains it to ``steps``, averages the terms over every
 ``log_every`` steps into ``history``, and validates and saves every ``checkpoint_every`` steps
 and at the end. A non-finite loss stops the run with the step it happened at.
+
+Both train a model against a patch discriminator; ``gan_state`` / ``restore_gan_state`` turn
+their ``model`` (under a weight-key ``prefix``), ``disc``, ``opt``, ``opt_d``, ``sched`` and
+``gen`` into a checkpoint and back, so a resumed run continues bit-exact.
 """
 
 from __future__ import annotations
@@ -13,8 +17,10 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any
 
+import torch
 from tqdm import tqdm
 
 
@@ -72,3 +78,32 @@ def check_resume(out_dir: Any, meta: dict[str, Any], data_hash: str, saved: dict
         raise ValueError(f"{out_dir} was trained with another config (differs in "
                          f"{', '.join(diff)}); train with the same config, or start again "
                          "with --fresh")
+
+
+def bf16_autocast(enabled: bool) -> AbstractContextManager:
+    """bf16 autocast on the CPU (AMX) when ``enabled``, else nothing."""
+    return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else nullcontext()
+
+
+def gan_state(trainer: Any, prefix: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """(weights, train state) of a model + discriminator trainer, for ``save_checkpoint``."""
+    weights = {f"{prefix}.{k}": v for k, v in trainer.model.state_dict().items()}
+    weights.update({f"disc.{k}": v for k, v in trainer.disc.state_dict().items()})
+    state = {"opt": trainer.opt.state_dict(), "opt_d": trainer.opt_d.state_dict(),
+             "sched": trainer.sched.state_dict(), "rng": trainer.gen.get_state()}
+    return weights, state
+
+
+def restore_gan_state(trainer: Any, prefix: str, weights: dict[str, torch.Tensor],
+                      meta: dict[str, Any], state: dict[str, Any]) -> None:
+    """Put a ``gan_state`` checkpoint (and its meta's step, time and histories) back."""
+    n = len(prefix) + 1
+    trainer.model.load_state_dict({k[n:]: v for k, v in weights.items()
+                                   if k.startswith(f"{prefix}.")})
+    trainer.disc.load_state_dict({k[5:]: v for k, v in weights.items() if k.startswith("disc.")})
+    trainer.opt.load_state_dict(state["opt"])
+    trainer.opt_d.load_state_dict(state["opt_d"])
+    trainer.sched.load_state_dict(state["sched"])
+    trainer.gen.set_state(state["rng"])
+    trainer.step, trainer.train_s = meta["step"], meta["train_s"]
+    trainer.history, trainer.val_history = meta["history"], meta["val_history"]

@@ -12,14 +12,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import torch
 from PIL import Image, ImageDraw
 from torch import nn
 
 from avatar_runtime.render.camera import PinholeCamera
 from avatar_runtime.text.visemes import VISEMES
 from training.animation_infer import animate, style_from_2d
-from training.face_params import POSE, Z_EYES, Z_MOUTH
+from training.face_params import POSE, decode_params
 
 MAP_SENTENCE = "Hello, how are you doing today?"
 BACKGROUND = (236, 236, 232)
@@ -46,19 +45,6 @@ def open_vowel_frame(visemes: np.ndarray) -> int:
     return best
 
 
-@torch.no_grad()
-def decode_frame(x: np.ndarray, mouth: nn.Module, eyes: nn.Module):
-    """(b (6,), mouth texture uint8, eyes texture uint8) of one frame's parameters (518,)."""
-    xt = torch.from_numpy(np.asarray(x, np.float32))[None]
-    b_m, tex_m = mouth.decode_full(xt[:, Z_MOUTH])
-    b_e, tex_e = eyes.decode_full(xt[:, Z_EYES])
-
-    def u8(t: torch.Tensor) -> np.ndarray:
-        return (t[0].clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
-
-    return (b_m + b_e)[0].numpy(), u8(tex_m), u8(tex_e)
-
-
 def render_style_map(
     models: dict[str, nn.Module], mouth: nn.Module, eyes: nn.Module, head, atlas: np.ndarray,
     visemes: np.ndarray, extent: tuple[float, float, float, float], *, grid: int = 5,
@@ -74,13 +60,11 @@ def render_style_map(
     styles = style_from_2d(models, points)
     f = open_vowel_frame(visemes)
     frames = [animate(models, visemes, z)[f] for z in styles]
-    decoded = [decode_frame(x, mouth, eyes) for x in frames]
+    b, tex_m, tex_e = decode_params(np.stack(frames), mouth, eyes)
     raster = Rasterizer(head, atlas, face_camera(cell), (cell, cell))
     try:
-        out = raster.render_batch(np.stack([d[0] for d in decoded]),
-                                  np.stack([x[POSE] for x in frames]),
-                                  mouth=np.stack([d[1] for d in decoded]),
-                                  eyes=np.stack([d[2] for d in decoded]))
+        out = raster.render_batch(b, np.stack([x[POSE] for x in frames]), mouth=tex_m,
+                                  eyes=tex_e)
     finally:
         raster.close()
     margin = 28

@@ -17,7 +17,6 @@ size are logged at every checkpoint; the full evaluation is ``training/evaluate/
 from __future__ import annotations
 
 import math
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +35,7 @@ from training.data.dataset import CaptureDataset
 from training.data.face_frames import RegionFrames, load_region
 from training.models.face_vae import REGIONS, FaceVAE, b_owners, kl_divergence, working_shape
 from training.models.patch_discriminator import PatchDiscriminator, lsgan_d_loss, lsgan_g_loss
-from training.step_loop import check_resume, run_steps
+from training.step_loop import bf16_autocast, check_resume, gan_state, restore_gan_state, run_steps
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("l1", "b_mse", "kl", "adv_g", "adv_d")
@@ -122,9 +121,7 @@ class RegionTrainer:
             self.disc.to(memory_format=torch.channels_last)
 
     def _autocast(self):
-        if self.config.autocast_bf16:
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return nullcontext()
+        return bf16_autocast(self.config.autocast_bf16)
 
     def resume(self) -> bool:
         """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
@@ -134,14 +131,7 @@ class RegionTrainer:
         check_resume(self.out_dir, meta, self.data_hash,
                      to_dict(face_config_from_dict(meta["config"])), to_dict(self.config),
                      _RESUME_FREE)
-        self.model.load_state_dict({k[4:]: v for k, v in weights.items() if k[:4] == "vae."})
-        self.disc.load_state_dict({k[5:]: v for k, v in weights.items() if k[:5] == "disc."})
-        self.opt.load_state_dict(state["opt"])
-        self.opt_d.load_state_dict(state["opt_d"])
-        self.sched.load_state_dict(state["sched"])
-        self.gen.set_state(state["rng"])
-        self.step, self.train_s = meta["step"], meta["train_s"]
-        self.history, self.val_history = meta["history"], meta["val_history"]
+        restore_gan_state(self, "vae", weights, meta, state)
         return True
 
     def train_step(self) -> dict[str, float]:
@@ -196,12 +186,8 @@ class RegionTrainer:
 
     def save(self, metrics: dict[str, float]) -> None:
         """Write the checkpoint and the loss-curve picture."""
-        weights = {f"vae.{k}": v for k, v in self.model.state_dict().items()}
-        weights.update({f"disc.{k}": v for k, v in self.disc.state_dict().items()})
-        meta = self.meta(metrics)
-        state = {"opt": self.opt.state_dict(), "opt_d": self.opt_d.state_dict(),
-                 "sched": self.sched.state_dict(), "rng": self.gen.get_state()}
-        save_checkpoint(self.out_dir, CHECKPOINT, weights, meta, train_state=state)
+        weights, state = gan_state(self, "vae")
+        save_checkpoint(self.out_dir, CHECKPOINT, weights, self.meta(metrics), train_state=state)
         plot_losses(self.history, self.val_history, self.out_dir / "losses.png", self.region)
 
     def meta(self, metrics: dict[str, float]) -> dict[str, Any]:

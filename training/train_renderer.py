@@ -20,7 +20,6 @@ frames is scored (PSNR of I_out, matte IoU); the full evaluation is
 from __future__ import annotations
 
 import math
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +41,7 @@ from training.render_losses import (
     perceptual_loss,
     ramped,
 )
-from training.step_loop import check_resume, run_steps
+from training.step_loop import bf16_autocast, check_resume, gan_state, restore_gan_state, run_steps
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("perc", "adv_g", "pri", "bin", "reg", "adv_d")
@@ -128,9 +127,7 @@ class RendererTrainer:
             self.disc.to(memory_format=torch.channels_last)
 
     def _autocast(self):
-        if self.config.autocast_bf16:
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return nullcontext()
+        return bf16_autocast(self.config.autocast_bf16)
 
     def resume(self) -> bool:
         """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
@@ -140,14 +137,7 @@ class RendererTrainer:
         check_resume(self.out_dir, meta, self.data_hash,
                      to_dict(config_from_dict(RendererTrainConfig, meta["config"])),
                      to_dict(self.config), _RESUME_FREE)
-        self.model.load_state_dict({k[4:]: v for k, v in weights.items() if k[:4] == "net."})
-        self.disc.load_state_dict({k[5:]: v for k, v in weights.items() if k[:5] == "disc."})
-        self.opt.load_state_dict(state["opt"])
-        self.opt_d.load_state_dict(state["opt_d"])
-        self.sched.load_state_dict(state["sched"])
-        self.gen.set_state(state["rng"])
-        self.step, self.train_s = meta["step"], meta["train_s"]
-        self.history, self.val_history = meta["history"], meta["val_history"]
+        restore_gan_state(self, "net", weights, meta, state)
         return True
 
     def batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -224,10 +214,7 @@ class RendererTrainer:
 
     def save(self, metrics: dict[str, float]) -> None:
         """Write the checkpoint and the loss-curve picture."""
-        weights = {f"net.{k}": v for k, v in self.model.state_dict().items()}
-        weights.update({f"disc.{k}": v for k, v in self.disc.state_dict().items()})
-        state = {"opt": self.opt.state_dict(), "opt_d": self.opt_d.state_dict(),
-                 "sched": self.sched.state_dict(), "rng": self.gen.get_state()}
+        weights, state = gan_state(self, "net")
         save_checkpoint(self.out_dir, CHECKPOINT, weights, self.meta(metrics), train_state=state)
         plot_history(self.history, self.out_dir / "losses.png", "renderer: training losses")
         plot_history(self.val_history, self.out_dir / "validation.png",

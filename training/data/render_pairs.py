@@ -26,12 +26,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from avatar_runtime.render.camera import PinholeCamera
 from training.data.dataset import CaptureDataset, DatasetError, sha256_file
-from training.face_params import POSE, Z_EYES, Z_MOUTH, load_params
+from training.face_params import POSE, decode_params, load_params
 
 PAIRS = "pairs.json"
 HELDOUT = "heldout"
@@ -53,19 +52,6 @@ def heldout_camera(size: int) -> PinholeCamera:
                                     np.cos(yaw) * np.cos(pitch)])
     eye[1] += EYE_HEIGHT - TARGET[1]
     return PinholeCamera.look_at(eye, TARGET, size=size, fov_y_deg=FOV_Y_DEG)
-
-
-@torch.no_grad()
-def decode_params(x: np.ndarray, mouth, eyes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(b (N, 6), mouth (N, h, w, 3) uint8, eyes (N, h, w, 3) uint8) of parameters (N, 518)."""
-    xt = torch.from_numpy(np.ascontiguousarray(x, np.float32))
-    b_m, tex_m = mouth.decode_full(xt[:, Z_MOUTH])
-    b_e, tex_e = eyes.decode_full(xt[:, Z_EYES])
-
-    def u8(t: torch.Tensor) -> np.ndarray:
-        return (t.clamp(0, 1) * 255 + 0.5).to(torch.uint8).numpy()
-
-    return (b_m + b_e).numpy(), u8(tex_m), u8(tex_e)
 
 
 def _rasterize(raster, cameras: dict[str, PinholeCamera], x: np.ndarray, mouth, eyes,
