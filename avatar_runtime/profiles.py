@@ -81,3 +81,31 @@ def get_profile(name: str) -> Profile:
     except KeyError:
         known = ", ".join(sorted(PROFILES))
         raise ValueError(f"Unknown profile {name!r}; choose one of: {known}.") from None
+
+
+def resolve_profile(profile: Profile | str, *, allow_cpu_fallback: bool = False) -> Profile:
+    """The profile to run with on this machine.
+
+    A profile that needs CUDA is returned as is when onnxruntime offers the CUDA provider. When
+    it does not, the result is an error, unless ``allow_cpu_fallback`` is set: then the same
+    profile on ``CPUExecutionProvider`` (named ``<name>-cpu-fallback``, so logs and benchmarks
+    say what ran).
+
+    Raises:
+        ValueError: an unknown profile name.
+        OnnxModelError: CUDA is needed, missing, and no fallback was allowed.
+    """
+    import onnxruntime as ort
+
+    from avatar_runtime.errors import OnnxModelError
+
+    p = get_profile(profile) if isinstance(profile, str) else profile
+    if not p.needs_cuda or "CUDAExecutionProvider" in ort.get_available_providers():
+        return p
+    if not allow_cpu_fallback:
+        raise OnnxModelError(
+            f"Profile {p.name!r} needs CUDAExecutionProvider, but this onnxruntime has none; "
+            "install onnxruntime-gpu on a machine with an NVIDIA driver, use the cpu profile, or "
+            "allow the CPU fallback explicitly."
+        )
+    return Profile(f"{p.name}-cpu-fallback", p.size, ("CPUExecutionProvider",), 2, p.batch)

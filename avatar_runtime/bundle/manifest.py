@@ -325,6 +325,34 @@ class StylePreset(BaseModel):
     """Free text for people."""
 
 
+class StyleMapSpec(BaseModel):
+    """The style-map picture (paper Fig. 2D map) and where the 2-D style space lies on it.
+
+    ``box`` is the pixel rectangle ``(left, top, width, height)`` of the image that ``extent``
+    ``(x0, x1, y0, y1)`` covers: x0 at the left edge, x1 at the right, y1 at the top, y0 at the
+    bottom; a click at pixel (px, py) inside it is the point
+    ``(x0 + (px - left) / width * (x1 - x0), y1 - (py - top) / height * (y1 - y0))``.
+    """
+
+    model_config = _CONFIG
+
+    image: PngPath
+    """The picture (listed in ``files``)."""
+    extent: tuple[float, float, float, float]
+    """``(x0, x1, y0, y1)`` of the 2-D style space shown, x0 < x1 and y0 < y1."""
+    box: tuple[StrictInt, StrictInt, StrictInt, StrictInt]
+    """``(left, top, width, height)`` in pixels of the part of the image that ``extent`` spans."""
+
+    @model_validator(mode="after")
+    def _ordered(self) -> StyleMapSpec:
+        x0, x1, y0, y1 = self.extent
+        if not (x0 < x1 and y0 < y1):
+            raise ValueError("a style map extent needs x0 < x1 and y0 < y1")
+        if min(self.box) < 0 or self.box[2] < 1 or self.box[3] < 1:
+            raise ValueError("a style map box needs left, top >= 0 and width, height >= 1")
+        return self
+
+
 class Provenance(BaseModel):
     """Who made the bundle, from what, and how well it scored; ``created_at`` needs a timezone."""
 
@@ -381,6 +409,14 @@ class Manifest(BaseModel):
     """Extra named capture cameras."""
     styles: dict[Name, StylePreset] = {}
     """Named style presets."""
+    default_style: Name | None = None
+    """The preset a session starts in (a key of ``styles``); None: the first preset."""
+    motion_bank: NpzPath | None = None
+    """Eye and head motion of the training performances in the priors' latent space, which the
+    runtime replays over the animation net (``avatar_runtime/animation/motion.py``); without it
+    the head only moves as much as the net predicts."""
+    style_map: StyleMapSpec | None = None
+    """The style-map picture and its axes, for a client that picks styles by clicking."""
     provenance: Provenance
     """Producer, training config, data and metrics."""
 
@@ -399,6 +435,8 @@ class Manifest(BaseModel):
         for where, path in self.referenced_paths():
             if path not in listed:
                 raise ValueError(f"{where} refers to {path!r}, which files does not list")
+        if self.default_style is not None and self.default_style not in self.styles:
+            raise ValueError(f"default_style {self.default_style!r} is not a key of styles")
         for name, style in self.styles.items():
             if len(style.z_style) != self.dims.style:
                 raise ValueError(
@@ -412,6 +450,10 @@ class Manifest(BaseModel):
         refs = [(f"components.{role.value}.path", c.path) for role, c in self.components.items()]
         refs += [("head.mesh", self.head.mesh), ("head.atlas", self.head.atlas)]
         refs += [(f"backgrounds.{name}", path) for name, path in self.backgrounds.items()]
+        if self.motion_bank is not None:
+            refs.append(("motion_bank", self.motion_bank))
+        if self.style_map is not None:
+            refs.append(("style_map.image", self.style_map.image))
         return refs
 
     def entry(self, path: str) -> FileEntry:

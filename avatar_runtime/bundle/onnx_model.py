@@ -85,6 +85,9 @@ def _session_options(profile: Profile) -> ort.SessionOptions:
     options.inter_op_num_threads = 1
     options.intra_op_num_threads = profile.ort_threads
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # A process runs several models one after another (and GL beside them): worker threads that
+    # spin after each run would steal the cores from the next model (measured: 2x slower frames).
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return options
 
 
