@@ -12,7 +12,11 @@
   exports the neural renderer (``exporters/renderer.py``) to ``DIR/renderer_unet.onnx``: the
   RGBA graph, or with ``--with-plate`` also the composite over a plate, with a parity check.
 
-The bundle builder (``avatar export``) comes with the runtime issue.
+* ``python -m exporters reference-unet --out FILE`` exports an untrained paper-profile renderer
+  (5 levels, 64 filters, factor 4; the same graph as the trained one, random weights) for the
+  reference path of ``avatar bench``: its speed is the paper U-Net's, its pictures mean nothing.
+
+The bundle builder is ``avatar export`` (``exporters/bundle.py``, ``exporters/cli.py``).
 """
 
 from __future__ import annotations
@@ -68,6 +72,28 @@ def _renderer(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reference_unet(args: argparse.Namespace) -> int:
+    import shutil
+    import tempfile
+
+    import torch
+
+    from exporters.renderer import export_renderer
+    from training.configs import renderer_preset, to_dict
+    from training.models.renderer_unet import NeuralRenderer
+
+    torch.manual_seed(0)
+    config = renderer_preset("paper")
+    model = NeuralRenderer(**to_dict(config.net)).eval()
+    with tempfile.TemporaryDirectory() as tmp:
+        path, report = export_renderer(model, tmp, size=args.size, meta={"config": {
+            "net": to_dict(config.net)}, "data_hash": "untrained-reference"})
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(path), args.out)
+    _print_report(args.out, report)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the exporter command line; returns the exit status."""
     parser = argparse.ArgumentParser(prog="python -m exporters", description=__doc__.split("\n")[0])
@@ -91,6 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--with-plate", action="store_true",
                    help="also take i_backg and output i_out, the composite over it")
     p.set_defaults(func=_renderer)
+    p = sub.add_parser("reference-unet",
+                       help="export an untrained paper-profile renderer for avatar bench")
+    p.add_argument("--out", type=Path, default=Path("runs/reference/renderer_unet_paper.onnx"))
+    p.add_argument("--size", type=int, default=256, help="parity-check size (default 256)")
+    p.set_defaults(func=_reference_unet)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -82,7 +82,7 @@ def style_of(models: dict[str, nn.Module], windows: list[np.ndarray]) -> np.ndar
 @torch.no_grad()
 def animate(models: dict[str, nn.Module], visemes: np.ndarray, z_style: np.ndarray) -> np.ndarray:
     """(T, 518) parameters for ``visemes`` (T,) spoken in style ``z_style`` (128,)."""
-    vis = torch.from_numpy(np.asarray(visemes, np.int64))[None]
+    vis = torch.from_numpy(np.array(visemes, np.int64))[None]
     z = torch.from_numpy(np.asarray(z_style, np.float32))[None]
     t = vis.shape[1]
     x_mouth, z_eyes, z_pose = models["animation_net"](vis, z)

@@ -292,9 +292,16 @@ def _animation_artifacts(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``avatar``."""
+    """An argument parser with the offline commands only (``avatar`` itself is
+    ``avatar_runtime.cli``, which adds these through ``register``)."""
     parser = argparse.ArgumentParser(prog="avatar", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    register(parser.add_subparsers(dest="command", required=True))
+    return parser
+
+
+def register(sub) -> None:
+    """Add the offline commands to the ``avatar`` subparsers ``sub`` (an ``avatar.commands``
+    entry point)."""
     p = sub.add_parser("build-head", help="write the procedural head files (npz + png)")
     p.add_argument("--out", required=True, help="bundle directory to write head/ and textures/ in")
     p.set_defaults(func=_build_head)
@@ -384,17 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     from training.cli_renderer import add_renderer_commands
 
     add_renderer_commands(sub)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``avatar`` command; returns the exit status."""
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except AvatarError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    """The offline commands alone (``avatar`` is ``avatar_runtime.cli.main``); exit status."""
+    from avatar_runtime.cli import run_command
+
+    return run_command(build_parser(), argv)
 
 
 if __name__ == "__main__":

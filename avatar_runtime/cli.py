@@ -1,0 +1,139 @@
+"""The ``avatar`` command: the runtime's commands here, the others from installed packages.
+
+* ``avatar render "text" [--style happy] -o out.webm|out.mp4|frames/`` renders one utterance
+  offline, as fast as the machine goes: WebM (VP8/VP9) with alpha, MP4 (H.264) over a background
+  colour, or a PNG sequence with alpha; ``--tts`` speaks it with espeak-ng and muxes the audio.
+* ``avatar bench [--json]`` measures the pipeline on the default bundle (``bench.py``).
+
+Commands that need more than the runtime (``avatar export``, the training commands, later
+``avatar serve``) are added by the packages that own them through the ``avatar.commands``
+entry points (``register(subparsers)`` each, see ``pyproject.toml``), so this module never
+imports them and the serving image, which has no torch, still has a working ``avatar``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from avatar_runtime.errors import AvatarError
+
+ENTRY_POINTS = "avatar.commands"
+DEFAULT_BUNDLE = Path("avatars") / "default"
+REFERENCE_UNET = Path("runs/reference/renderer_unet_paper.onnx")
+
+
+def default_bundle() -> Path:
+    """``avatars/default`` of the working directory, else of the checkout this package is in."""
+    if DEFAULT_BUNDLE.is_dir():
+        return DEFAULT_BUNDLE
+    return Path(__file__).resolve().parents[1] / DEFAULT_BUNDLE
+
+
+def _colour(value: str) -> tuple[int, int, int]:
+    text = value.removeprefix("#")
+    if len(text) != 6 or any(c not in "0123456789abcdefABCDEF" for c in text):
+        raise argparse.ArgumentTypeError(f"{value!r} is not a colour like #RRGGBB")
+    return (int(text[0:2], 16), int(text[2:4], 16), int(text[4:6], 16))
+
+
+def _render(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from avatar_runtime.media import open_writer
+    from avatar_runtime.session import Engine, iter_offline
+
+    style = args.style
+    if style is not None and "," in style:
+        style = [float(v) for v in style.split(",")]
+    utterance = {"text": args.text, "tts": args.tts, "style": style}
+    t0 = time.perf_counter()
+    with Engine(args.bundle, args.profile, allow_cpu_fallback=args.allow_cpu_fallback) as engine:
+        timeline, batches = iter_offline(engine, utterance, seed=args.seed)
+        speech = timeline.speech
+        with open_writer(args.out, size=engine.size, fps=engine.fps, codec=args.codec,
+                         background=args.background, overwrite=args.overwrite,
+                         audio_rate_hz=None if speech is None else speech.sample_rate_hz) as out:
+            if speech is not None:  # the audio starts with the speech, after the lead silence
+                lead = round(timeline.speech_start * speech.sample_rate_hz / engine.fps)
+                out.write_audio(np.concatenate([np.zeros(lead, np.int16), speech.pcm]))
+            for _, rgba in batches:
+                out.write(rgba)
+        seconds = time.perf_counter() - t0
+        n = out.frames_written
+    print(f"wrote {args.out}: {n} frames ({n / engine.fps:.2f} s at {engine.fps} fps, "
+          f"{engine.size[0]}x{engine.size[1]}) in {seconds:.1f} s "
+          f"({n / seconds:.1f} frames/s){' with TTS audio' if speech is not None else ''}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from avatar_runtime.bench import run_bench
+
+    return run_bench(args)
+
+
+def _add_runtime_commands(sub) -> None:
+    p = sub.add_parser("render", help="render one utterance to WebM/MP4 or PNGs, offline")
+    p.add_argument("text", help="what to say")
+    p.add_argument("-o", "--out", required=True,
+                   help="out.webm (alpha), out.mp4 (over --background) or a folder for PNGs")
+    p.add_argument("--style", help="a preset name, 'x,y' in the 2-D style space, or 128 values")
+    p.add_argument("--tts", action="store_true", help="speak with espeak-ng and mux the audio")
+    p.add_argument("--bundle", type=Path, default=None, help="bundle (default avatars/default)")
+    p.add_argument("--profile", default="cpu", choices=("cpu", "paper"))
+    p.add_argument("--allow-cpu-fallback", action="store_true",
+                   help="let the paper profile run on the CPU when CUDA is missing")
+    p.add_argument("--codec", choices=("vp8", "vp9"), help="WebM codec (default vp8)")
+    p.add_argument("--background", type=_colour, default=(255, 255, 255),
+                   help="MP4 background colour #RRGGBB (default #ffffff)")
+    p.add_argument("--seed", type=int, default=0, help="motion seed (default 0)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing PNG folder")
+    p.set_defaults(func=_render)
+    p = sub.add_parser("bench", help="measure the runtime on this machine (per stage, fps, TTFF)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--bundle", type=Path, default=None, help="bundle (default avatars/default)")
+    p.add_argument("--reference", type=Path, default=REFERENCE_UNET,
+                   help="the paper-profile U-Net for the reference path (python -m exporters "
+                        "reference-unet)")
+    p.add_argument("--no-reference", action="store_true", help="skip the reference path")
+    p.add_argument("--seconds", type=float, default=8.0, help="seconds of speech per fps run")
+    p.add_argument("--ttff-runs", type=int, default=20, help="utterances timed for TTFF")
+    p.add_argument("--markdown", type=Path, help="also write the results table to this file")
+    p.set_defaults(func=_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``avatar`` parser: the runtime commands plus every installed ``avatar.commands``."""
+    parser = argparse.ArgumentParser(prog="avatar", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_runtime_commands(sub)
+    for ep in sorted(entry_points(group=ENTRY_POINTS), key=lambda e: e.name):
+        ep.load()(sub)
+    return parser
+
+
+def run_command(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen command; an ``AvatarError`` is one line on stderr and
+    exit status 1, never a traceback."""
+    args = parser.parse_args(argv)
+    if getattr(args, "bundle", "absent") is None:
+        args.bundle = default_bundle()
+    try:
+        return int(args.func(args))
+    except AvatarError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``avatar``; returns the exit status."""
+    return run_command(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

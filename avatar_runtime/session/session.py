@@ -1,0 +1,258 @@
+"""``AvatarSession``: utterances in, paced RGBA frames out (the one small async pipeline).
+
+    async with AvatarSession(engine) as session:
+        uid = await session.say(Utterance(text="Hello", style="happy"))
+        async for item in session.frames():   # VideoFrame | AudioChunk | Event
+            ...
+
+One producer task per session runs the frame loop: the ``Track`` says what each frame shows, the
+engine renders it on the process's two compute workers (never on the event loop; two batches in
+flight, ``PIPELINE_DEPTH``), and the frame is released at its slot on a 25 fps clock driven by
+pts: never early. When rendering runs late the slots already past repeat the last image
+(``VideoFrame.repeated``) while the animation and the audio move on, so the stream never drifts
+behind the clock. ``realtime=False`` drops the clock: frames
+come as fast as they render and the reader is waited for.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+import uuid
+from collections import deque
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from avatar_runtime.bundle.loader import Bundle
+from avatar_runtime.errors import AvatarError, ParameterError
+from avatar_runtime.session.engine import Engine
+from avatar_runtime.session.frames import AudioChunk, Event, Frame, FrameQueue, VideoFrame
+from avatar_runtime.session.track import Track, TrackFrame
+from avatar_runtime.session.utterance import Style, Timeline, Utterance, resolve_timeline
+
+KEEP_TIMELINES = 64
+"""Timelines kept for ``timelines`` (the most recent utterances)."""
+PIPELINE_DEPTH = 2
+"""Batches in flight: one being refined while the next is decoded and rasterized."""
+
+
+def parse_model(model: type, value: Any, what: str) -> Any:
+    """``model.model_validate(value)`` with a one-sentence ``ParameterError`` on failure."""
+    if isinstance(value, model):
+        return value
+    try:
+        return model.model_validate(value)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False, include_input=False)[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        msg = str(first["msg"]).removeprefix("Value error, ")
+        raise ParameterError(f"bad {what}{f' at {loc}' if loc else ''}: {msg}") from None
+
+
+def style_keyframes(engine: Engine, style: Style) -> tuple[np.ndarray, list[float]]:
+    """(K, 128) z_style of each keyframe and their times in seconds."""
+    values = style.values()
+    return (np.stack([engine.z_style(v) for _, v in values]), [t for t, _ in values])
+
+
+class AvatarSession:
+    """One avatar conversation (module docstring).
+
+    Args:
+        engine: a shared ``Engine``, or a bundle / bundle path to make one for this session.
+        profile: the profile for an engine made here.
+        style: the style the session starts in (default: the bundle's default preset).
+        realtime: pace frames at 25 fps (False: as fast as possible, waiting for the reader).
+        seed: seeds the idle and speech motion; None: random.
+        max_video_queue: video frames that may wait for a slow reader before the oldest drops.
+        max_duration_s: the longest utterance accepted.
+    """
+
+    def __init__(self, engine: Engine | Bundle | str | Path, profile: str = "cpu", *,
+                 style: Any = None, realtime: bool = True, seed: int | None = None,
+                 max_video_queue: int = 8, max_duration_s: float = 120.0) -> None:
+        self._owns_engine = not isinstance(engine, Engine)
+        self.engine = Engine(engine, profile) if self._owns_engine else engine
+        styles, _ = style_keyframes(self.engine, parse_model(Style, style, "style")) \
+            if style is not None else (self.engine.z_style(None)[None], None)
+        seed = int(np.random.default_rng().integers(2**31)) if seed is None else seed
+        self.track = Track(self.engine.animator, styles[-1], motion=self.engine.motion,
+                           seed=seed, fps=self.engine.fps)
+        self.realtime = realtime
+        self.max_duration_s = max_duration_s
+        self.fps = self.engine.fps
+        self._queue: FrameQueue | None = None
+        self._max_video = max_video_queue
+        self._task: asyncio.Task | None = None
+        self._said: dict[str, float] = {}
+        self.timelines: dict[str, Timeline] = {}
+        """The resolved timeline (visemes, duration, TTS speech) of the last utterances said."""
+        self._closed = False
+        self._reading = False
+        self.error: BaseException | None = None
+        self.repeated = 0
+        """Slots that repeated the previous image because rendering ran late."""
+        self.ttff_ms: list[float] = []
+        """say() -> first frame of each utterance, in ms."""
+        self.clock_start: float | None = None
+        """The event-loop time of pts 0: frame pts is released at ``clock_start + pts / fps``."""
+
+    async def __aenter__(self) -> AvatarSession:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise AvatarError("this session is closed")
+
+    async def say(self, utterance: Utterance | str | dict) -> str:
+        """Queue an utterance; returns its id. Frames start once the one before it has ended.
+
+        Raises:
+            ParameterError / TextError / TimingError: a bad utterance (nothing is queued).
+            TTSError: speech synthesis failed.
+        """
+        self._check_open()
+        utt = parse_model(Utterance, utterance, "utterance")
+        said = time.perf_counter()
+        loop = asyncio.get_running_loop()
+        engine = self.engine
+        tts = engine.tts if utt.tts else None
+        timeline = await loop.run_in_executor(None, lambda: resolve_timeline(
+            utt, engine.frontend, tts, max_duration_s=self.max_duration_s))
+        if utt.style is not None:
+            styles, times = style_keyframes(engine, utt.style)
+        else:
+            styles, times = self.track.style[None], [0.0]
+        self._check_open()
+        uid = uuid.uuid4().hex[:12]
+        self._said[uid] = said
+        self.timelines[uid] = timeline
+        while len(self.timelines) > KEEP_TIMELINES:
+            self.timelines.pop(next(iter(self.timelines)))
+        self.track.enqueue(uid, timeline, styles, times)
+        self._start()
+        return uid
+
+    async def interrupt(self, utterance_id: str | None = None) -> list[str]:
+        """Stop one utterance (None or ``"all"``: the one playing and all queued); returns the
+        ids stopped. The face settles into idle within ``BLEND_FRAMES``."""
+        self._check_open()
+        return self.track.interrupt(None if utterance_id in (None, "all") else utterance_id)
+
+    async def set_style(self, style: Any) -> None:
+        """The style idle (and utterances without their own style) continue in."""
+        self._check_open()
+        styles, _ = style_keyframes(self.engine, parse_model(Style, style, "style"))
+        self.track.set_style(styles[-1])
+
+    @property
+    def dropped(self) -> int:
+        """Video frames dropped because the reader was slow."""
+        return 0 if self._queue is None else self._queue.dropped
+
+    async def frames(self) -> AsyncIterator[Frame]:
+        """Every frame, audio chunk and event, in pts order, until ``aclose()``.
+
+        Raises:
+            AvatarError: a second reader, or the pipeline failed (the failure is re-raised).
+        """
+        self._check_open()
+        if self._reading:
+            raise AvatarError("frames() already has a reader")
+        self._reading = True
+        self._start()
+        assert self._queue is not None
+        try:
+            while (item := await self._queue.get()) is not None:
+                yield item
+        finally:
+            self._reading = False
+        if self.error is not None:
+            raise self.error
+
+    def _start(self) -> None:
+        if self._task is None and not self._closed:
+            self._queue = FrameQueue(self._max_video)
+            self._task = asyncio.get_running_loop().create_task(self._run())
+
+    async def _run(self) -> None:
+        """The frame loop: keep ``PIPELINE_DEPTH`` batches in flight, release each at its slot."""
+        assert self._queue is not None
+        loop = asyncio.get_running_loop()
+        engine, period = self.engine, 1.0 / self.fps
+        batch = max(1, engine.profile.batch)
+        start = self.clock_start = loop.time()
+        pending: deque[tuple[list[TrackFrame], asyncio.Future | None]] = deque()
+        last: np.ndarray | None = None
+        try:
+            while not self._closed:
+                while len(pending) < PIPELINE_DEPTH:
+                    behind = int((loop.time() - start) / period) + 1 - self.track.cursor
+                    can_repeat = last is not None or any(f is not None for _, f in pending)
+                    if self.realtime and behind > 0 and can_repeat:
+                        # late: these slots are past; they repeat an image, the animation and
+                        # the audio move on, and the next frame rendered is one still ahead
+                        pending.append((self.track.advance(behind), None))
+                        continue
+                    frames = self.track.advance(batch)
+                    params = np.stack([tf.params for tf in frames])
+                    pending.append((frames, asyncio.wrap_future(engine.submit(params))))
+                frames, future = pending.popleft()
+                images = None if future is None else await future
+                for i, tf in enumerate(frames):
+                    if self.realtime:
+                        delay = start + tf.index * period - loop.time()
+                        if delay > 0:
+                            await asyncio.sleep(delay)
+                    if images is None:
+                        assert last is not None
+                        self.repeated += 1
+                        self._emit(tf, last, repeated=True)
+                    else:
+                        last = images[i]
+                        self._emit(tf, last)
+                    if not self.realtime:  # wait for the reader rather than drop
+                        await self._queue.wait_for_room()
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # surfaced to the reader by frames()
+            self.error = exc
+        finally:
+            self._queue.close()
+
+    def _emit(self, tf: TrackFrame, rgba: np.ndarray, *, repeated: bool = False) -> None:
+        assert self._queue is not None
+        for kind, uid in tf.events:
+            info = {}
+            if kind == "started" and uid in self._said:
+                ttff = (time.perf_counter() - self._said.pop(uid)) * 1e3
+                self.ttff_ms.append(ttff)
+                info["ttff_ms"] = round(ttff, 2)
+            self._said.pop(uid, None)
+            self._queue.put(Event(kind, uid, tf.index, info))  # type: ignore[arg-type]
+        if tf.audio is not None and tf.uid is not None and tf.audio.size:
+            self._queue.put(AudioChunk(tf.index, tf.audio, tf.audio_rate, tf.uid))
+        self._queue.put(VideoFrame(tf.index, rgba, tf.uid, tf.params, tf.viseme, repeated))
+
+    async def aclose(self) -> None:
+        """Stop the producer, end ``frames()`` and free the engine if this session made it."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+        if self._queue is not None:
+            self._queue.close()
+        if self._owns_engine:
+            await asyncio.get_running_loop().run_in_executor(None, self.engine.close)

@@ -1,0 +1,216 @@
+"""What a session is asked to say: the ``Utterance`` and ``Style`` models, and their resolution.
+
+An utterance is exactly one of: ``text`` (through the text frontend, or spoken by the TTS engine
+when ``tts`` is on), ``phonemes`` (format (a) of ``avatar_runtime.text.timings``), ``visemes``
+(format (e)), ``polly_marks`` (b), ``azure_visemes`` (c) or ``textgrid`` (d). Its style is a
+preset name, a 128-d ``z_style``, a point of the 2-D style space, or keyframes ``(t_s, style)``
+blended linearly over time. These pydantic models are the boundary: the server's request bodies
+are built from them, so a bad request fails here with a clear message and never reaches a model.
+
+``resolve_timeline`` turns an utterance into the per-frame viseme IDs (lead and trail silence
+included) and, with TTS, the speech whose PCM the frames follow.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from avatar_runtime.audio.tts import Speech, TTSEngine
+from avatar_runtime.errors import ParameterError
+from avatar_runtime.text.frames import frame_count, sample_frames
+from avatar_runtime.text.frontend import TextFrontend
+from avatar_runtime.text.textgrid import parse_textgrid
+from avatar_runtime.text.timings import (
+    parse_azure_visemes,
+    parse_phoneme_list,
+    parse_polly_marks,
+    parse_viseme_list,
+    phonemes_to_visemes,
+)
+
+_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+MAX_KEYFRAMES = 32
+LEAD_S = 0.2
+"""Silence before the speech: the mouth starts closed, so entering speech needs no jump."""
+TRAIL_S = 0.2
+"""Silence after the speech, for the same reason at its end."""
+INPUT_FIELDS = ("text", "phonemes", "visemes", "polly_marks", "azure_visemes", "textgrid")
+
+Vector = Annotated[list[float], Field(min_length=128, max_length=128)]
+Point = tuple[float, float]
+
+
+class StyleValue(BaseModel):
+    """One style: exactly one of ``preset``, ``z_style`` or ``point``."""
+
+    model_config = _CONFIG
+
+    preset: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    """The name of one of the bundle's style presets."""
+    z_style: Vector | None = None
+    """A 128-d style vector."""
+    point: Point | None = None
+    """A point of the 2-D style space (decoded by the bundle's 2-D style decoder)."""
+
+    @model_validator(mode="after")
+    def _one(self) -> StyleValue:
+        given = [k for k in ("preset", "z_style", "point") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError("a style needs exactly one of preset, z_style or point, got "
+                             f"{', '.join(given) or 'none'}")
+        return self
+
+
+class Keyframe(StyleValue):
+    """A style at a time of the utterance (seconds from its first frame)."""
+
+    t_s: Annotated[float, Field(ge=0.0, le=3600.0)]
+
+
+class Style(BaseModel):
+    """A style, or keyframes blended linearly between their times (held before the first and
+    after the last)."""
+
+    model_config = _CONFIG
+
+    preset: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    z_style: Vector | None = None
+    point: Point | None = None
+    keyframes: Annotated[list[Keyframe], Field(min_length=1, max_length=MAX_KEYFRAMES)] | None \
+        = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthand(cls, data: Any) -> Any:
+        """``"happy"`` -> preset, 128 numbers -> z_style, 2 numbers -> point."""
+        if isinstance(data, str):
+            return {"preset": data}
+        if isinstance(data, (list, tuple, np.ndarray)):
+            values = list(data)
+            return {"point": values} if len(values) == 2 else {"z_style": values}
+        return data
+
+    @model_validator(mode="after")
+    def _one(self) -> Style:
+        given = [k for k in ("preset", "z_style", "point", "keyframes")
+                 if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError("a style needs exactly one of preset, z_style, point or keyframes, "
+                             f"got {', '.join(given) or 'none'}")
+        if self.keyframes is not None:
+            times = [k.t_s for k in self.keyframes]
+            if times != sorted(times):
+                raise ValueError("style keyframes must be in time order")
+        return self
+
+    def values(self) -> list[tuple[float, StyleValue]]:
+        """The keyframes as (t_s, single style); a plain style is one keyframe at 0."""
+        if self.keyframes is not None:
+            return [(k.t_s, StyleValue(preset=k.preset, z_style=k.z_style, point=k.point))
+                    for k in self.keyframes]
+        return [(0.0, StyleValue(preset=self.preset, z_style=self.z_style, point=self.point))]
+
+
+class Utterance(BaseModel):
+    """One thing to say: exactly one timing input, an optional style, optional TTS."""
+
+    model_config = _CONFIG
+
+    text: Annotated[str, Field(min_length=1, max_length=20_000)] | None = None
+    phonemes: list[dict[str, Any]] | None = None
+    """``[{"phoneme", "start_s", "end_s"}]``, ARPAbet or IPA."""
+    visemes: list[dict[str, Any]] | None = None
+    """``[{"viseme", "start_s", "end_s"}]``, OVR-15 names or IDs."""
+    polly_marks: str | None = None
+    """Amazon Polly speech marks (JSON lines)."""
+    azure_visemes: list[dict[str, Any]] | None = None
+    """Azure viseme events ``[{"viseme_id", "audio_offset"}]``."""
+    textgrid: str | None = None
+    """A Praat TextGrid with a phones tier."""
+    style: Style | None = None
+    """None: the session's current style."""
+    tts: bool = False
+    """Speak ``text`` with the TTS engine: the frames follow its audio, which is sent too."""
+    voice: Annotated[str, Field(min_length=1, max_length=40)] = "en-us"
+    rate: Annotated[float, Field(ge=0.5, le=2.0)] = 1.0
+    """Speaking-rate factor."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_text(cls, data: Any) -> Any:
+        return {"text": data} if isinstance(data, str) else data
+
+    @model_validator(mode="after")
+    def _one_input(self) -> Utterance:
+        given = [k for k in INPUT_FIELDS if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"an utterance needs exactly one of {', '.join(INPUT_FIELDS)}; "
+                             f"got {', '.join(given) or 'none'}")
+        if self.tts and self.text is None:
+            raise ValueError("tts needs text: timings come with their own audio")
+        return self
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """An utterance resolved to frames: ``visemes`` (T,) int64 at ``fps``; ``speech_start``
+    the frame where the speech (and the TTS audio) begins; ``speech`` the TTS output or None."""
+
+    visemes: np.ndarray
+    speech_start: int
+    fps: int
+    speech: Speech | None = None
+    text: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.visemes) / self.fps
+
+
+def resolve_timeline(utt: Utterance, frontend: TextFrontend, tts: TTSEngine | None = None, *,
+                     max_duration_s: float = 120.0) -> Timeline:
+    """Per-frame visemes for ``utt``, with ``LEAD_S`` / ``TRAIL_S`` of silence around them.
+
+    Raises:
+        TextError / TimingError: the text or timings are bad (the message names the item).
+        TTSUnavailableError: ``tts`` is asked for but no engine was given.
+    """
+    from avatar_runtime.errors import TTSUnavailableError
+
+    fps = frontend.fps
+    limit = {"max_duration_s": max_duration_s}
+    lead = frame_count(LEAD_S, fps)
+    if utt.text is not None and utt.tts:
+        if tts is None:
+            raise TTSUnavailableError("this session has no TTS engine; create it with tts=True")
+        speech = tts.synthesize(utt.text, voice=utt.voice, rate=utt.rate)
+        if speech.duration_s > max_duration_s:
+            raise ParameterError(f"the speech lasts {speech.duration_s:.1f} s, longer than the "
+                                 f"limit of {max_duration_s:g} s")
+        items = phonemes_to_visemes(speech.phonemes, **limit)
+        frames = sample_frames(items, fps=fps, duration_s=speech.duration_s, lead_s=LEAD_S,
+                               trail_s=TRAIL_S, **limit)
+        return Timeline(frames, lead, fps, speech, speech.text)
+    if utt.text is not None:
+        result = frontend.run(utt.text, rate=utt.rate, lead_s=LEAD_S, trail_s=TRAIL_S)
+        if result.speech_s > max_duration_s:
+            raise ParameterError(f"the text takes {result.speech_s:.1f} s to say, longer than "
+                                 f"the limit of {max_duration_s:g} s")
+        return Timeline(np.asarray(result.visemes), lead, fps, None, result.normalized)
+    if utt.phonemes is not None:
+        items = phonemes_to_visemes(parse_phoneme_list(utt.phonemes, **limit), **limit)
+    elif utt.textgrid is not None:
+        items = phonemes_to_visemes(parse_textgrid(utt.textgrid, **limit), **limit)
+    elif utt.visemes is not None:
+        items = parse_viseme_list(utt.visemes, **limit)
+    elif utt.polly_marks is not None:
+        items = parse_polly_marks(utt.polly_marks, **limit)
+    else:
+        items = parse_azure_visemes(utt.azure_visemes or [], **limit)
+    frames = sample_frames(items, fps=fps, lead_s=LEAD_S, trail_s=TRAIL_S, **limit)
+    return Timeline(frames, lead, fps)
+

@@ -1,0 +1,38 @@
+"""``avatar export``: the bundle writer on the ``avatar`` command (an ``avatar.commands`` entry
+point; ``exporters/bundle.py`` does the work)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _export(args: argparse.Namespace) -> int:
+    from exporters.bundle import load_sources, write_bundle
+
+    src = load_sources(args.face, args.animation, args.renderer, size=args.size,
+                       background=args.background)
+    report = write_bundle(src, args.out, name=args.name)
+    proof = report["proof"]
+    print(f"wrote {report['path']}: {report['files']} files, {report['bytes'] / 1e6:.1f} MB, "
+          f"in {report['seconds']:.0f} s")
+    print("ONNX parity (max abs error vs torch): " + ", ".join(
+        f"{role} {err:.1e}" for role, err in report["parity"].items()))
+    print(f"proof: loaded through avatar_runtime and rendered {proof['frames']} frames "
+          f"({proof['expected']} expected) in {proof['seconds']} s")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``export`` to the ``avatar`` subparsers."""
+    p = sub.add_parser("export", help="build an avatar bundle from the trained artifacts")
+    p.add_argument("--face", type=Path, default=Path("artifacts/face"))
+    p.add_argument("--animation", type=Path, default=Path("artifacts/animation"))
+    p.add_argument("--renderer", type=Path, default=Path("artifacts/renderer"))
+    p.add_argument("--out", type=Path, default=Path("avatars/default"),
+                   help="bundle directory to (re)place (default avatars/default)")
+    p.add_argument("--name", default="default", help="bundle name (default 'default')")
+    p.add_argument("--size", type=int, help="output size (default: the renderer's training size)")
+    p.add_argument("--background", type=Path,
+                   help="background plate PNG (default: the synthetic rig's frontal plate)")
+    p.set_defaults(func=_export)

@@ -1,0 +1,168 @@
+"""``AvatarSession`` end to end on the default bundle (GL): frames, events, audio, interrupts,
+pacing on a pts clock, late frames repeated instead of drifting, and closing."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from avatar_runtime.errors import AvatarError, ParameterError
+from avatar_runtime.session import AudioChunk, AvatarSession, Event, VideoFrame
+
+pytestmark = pytest.mark.gl
+
+TEXT = "Hello, I am your assistant."
+
+
+async def _until_end(session: AvatarSession, uid: str, extra: int = 0) -> list:
+    items, left = [], None
+    async for item in session.frames():
+        items.append(item)
+        if isinstance(item, Event) and item.utterance_id == uid and item.kind != "started":
+            left = extra
+        if left is not None and isinstance(item, VideoFrame):
+            if left == 0:
+                break
+            left -= 1
+    return items
+
+
+def test_text_in_frames_out(engine) -> None:
+    async def run():
+        async with AvatarSession(engine, realtime=False, seed=0) as s:
+            uid = await s.say(TEXT)
+            return uid, await _until_end(s, uid, extra=3)
+
+    uid, items = asyncio.run(run())
+    video = [i for i in items if isinstance(i, VideoFrame)]
+    mine = [f for f in video if f.utterance_id == uid]
+    duration = engine.frontend.run(TEXT, lead_s=0.2, trail_s=0.2).duration_s
+    assert abs(len(mine) - round(duration * 25)) <= 1
+    assert [f.pts for f in video] == list(range(video[0].pts, video[0].pts + len(video)))
+    events = [(i.kind, i.pts) for i in items if isinstance(i, Event)]
+    assert events[0] == ("started", mine[0].pts) and events[1] == ("ended", mine[-1].pts + 1)
+    frame = mine[len(mine) // 2]
+    assert frame.rgba.shape == (256, 256, 4) and frame.rgba.dtype == np.uint8
+    # clear background, opaque face (the U-Net leaves a speck of up to 30/255 on the corner pixel)
+    assert frame.matte[4, 4] == 0 and frame.matte[128, 128] == 255
+    assert not any(f.repeated for f in video)
+
+
+def test_tts_audio_follows_the_frames(engine) -> None:
+    async def run():
+        async with AvatarSession(engine, realtime=False, seed=0) as s:
+            uid = await s.say({"text": TEXT, "tts": True})
+            return s.timelines[uid].speech, await _until_end(s, uid)
+
+    speech, items = asyncio.run(run())
+    audio = [i for i in items if isinstance(i, AudioChunk)]
+    video = {i.pts: i for i in items if isinstance(i, VideoFrame)}
+    np.testing.assert_array_equal(np.concatenate([a.pcm for a in audio]), speech.pcm)
+    assert all(a.pts in video for a in audio)  # every chunk plays with a frame of its pts
+    assert audio[0].pts == min(video) + 5  # after the 0.2 s lead silence
+    rate = audio[0].sample_rate_hz
+    assert all(abs(len(a.pcm) - rate / 25) <= 1 for a in audio[:-1])
+
+
+def test_interrupt_stops_within_two_frames(engine) -> None:
+    """No frame of an interrupted utterance is made later than 2 frames after interrupt();
+    frames made before it may still be queued for a slow reader."""
+    async def run():
+        async with AvatarSession(engine, realtime=True, seed=1) as s:
+            uid = await s.say("This is a long sentence that will not be finished today.")
+            seen, cut, out = 0, None, []
+            async for item in s.frames():
+                if not isinstance(item, VideoFrame):
+                    continue
+                out.append(item)
+                seen += item.utterance_id == uid
+                if seen == 10 and cut is None:
+                    assert await s.interrupt(uid) == [uid]
+                    cut = s.track.cursor  # the next frame the track makes
+                if cut is not None and item.pts > cut + 10:
+                    return uid, cut, out
+
+    uid, cut, out = asyncio.run(run())
+    assert [f.utterance_id for f in out if f.pts >= cut + 2] == [None] * sum(
+        f.pts >= cut + 2 for f in out)
+    assert max(f.pts for f in out if f.utterance_id == uid) < cut + 2
+
+
+def test_realtime_frames_are_never_early(engine) -> None:
+    async def run():
+        loop = asyncio.get_running_loop()
+        async with AvatarSession(engine, realtime=True, seed=2) as s:
+            out = []
+            async for item in s.frames():
+                if isinstance(item, VideoFrame):
+                    out.append((item.pts, loop.time() - s.clock_start))
+                    if len(out) == 15:
+                        return out
+
+    out = asyncio.run(run())
+    assert [k for k, _ in out] == list(range(15))
+    assert all(t >= k / 25 for k, t in out)
+
+
+def test_late_pipeline_repeats_frames_instead_of_drifting(bundle) -> None:
+    from avatar_runtime.session import Engine
+
+    class Slow(Engine):
+        def refine(self, raster):
+            time.sleep(0.09)  # 2.25 frame periods per frame
+            return super().refine(raster)
+
+    async def run(engine):
+        async with AvatarSession(engine, realtime=True, seed=3) as s:
+            uid = await s.say(TEXT)
+            t0 = time.perf_counter()
+            items = await _until_end(s, uid)
+            return uid, items, time.perf_counter() - t0
+
+    with Slow(bundle, "cpu") as slow:
+        uid, items, seconds = asyncio.run(run(slow))
+    video = [i for i in items if isinstance(i, VideoFrame)]
+    mine = [f for f in video if f.utterance_id == uid]
+    duration = slow.frontend.run(TEXT, lead_s=0.2, trail_s=0.2).duration_s
+    assert abs(len(mine) - round(duration * 25)) <= 1  # the utterance keeps its length
+    assert sum(f.repeated for f in video) > len(video) / 3
+    assert [f.pts for f in video] == list(range(video[0].pts, video[0].pts + len(video)))
+    # no drift: rendering every frame would take 2.25 x the duration; repeats keep it on time
+    assert seconds < 1.5 * duration
+
+
+def test_bad_input_is_refused_and_the_session_goes_on(engine) -> None:
+    async def run():
+        async with AvatarSession(engine, realtime=False, seed=0) as s:
+            for bad in ({}, {"text": "hi", "visemes": []}, {"phonemes": "nope"},
+                        {"text": "hi", "style": "no-such-preset"},
+                        {"visemes": [{"viseme": "PP", "start_s": 0.2, "end_s": 0.1}]},
+                        {"text": "hi", "style": {"z_style": [0.0] * 3}},
+                        {"text": "hi", "style": {"keyframes": [
+                            {"t_s": 1.0, "preset": "sad"}, {"t_s": 0.0, "preset": "happy"}]}}):
+                with pytest.raises(AvatarError):
+                    await s.say(bad)
+            uid = await s.say({"phonemes": [{"phoneme": "HH", "start_s": 0.0, "end_s": 0.1},
+                                            {"phoneme": "AY1", "start_s": 0.1, "end_s": 0.4}],
+                               "style": {"point": [0.0, 0.0]}})
+            items = await _until_end(s, uid)
+            return uid, items
+
+    uid, items = asyncio.run(run())
+    assert sum(isinstance(i, VideoFrame) and i.utterance_id == uid for i in items) == 20
+
+
+def test_closed_session_refuses_work(engine) -> None:
+    async def run():
+        s = AvatarSession(engine, realtime=False)
+        await s.aclose()
+        with pytest.raises(AvatarError, match="closed"):
+            await s.say("hi")
+        await s.aclose()  # twice is fine
+
+    asyncio.run(run())
+    with pytest.raises(ParameterError, match="style"):
+        AvatarSession(engine, style={"preset": "x", "point": [0, 0]})
