@@ -9,7 +9,7 @@ comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: install system-packages test lint head render-head bench-raster face bench-face animation \
-	bench-animation renderer bench-renderer clean
+	bench-animation renderer bench-renderer avatar bench clean
 
 install: system-packages $(STAMP)
 
@@ -86,6 +86,17 @@ renderer: install
 	$(BIN)/avatar renderer-artifacts --data $(DATA) --pairs $(PAIRS) --run $(RENDER_RUN) \
 		--ablation no-mask-reg=$(RENDER_ABL)-nomask --ablation direct=$(RENDER_ABL)-direct \
 		--out artifacts/renderer --docs docs/renderer
+
+# The default avatar bundle (docs/runtime.md): export every model of artifacts/ with parity
+# checks, the motion bank and the style map, prove it renders, replace avatars/default (15 s).
+avatar: install
+	$(BIN)/avatar export --out avatars/default
+
+# The runtime benchmark with the paper-profile reference path (docs/performance.md, ~2.5 min).
+REFERENCE ?= runs/reference/renderer_unet_paper.onnx
+bench: install
+	@test -f $(REFERENCE) || $(BIN)/python -m exporters reference-unet --out $(REFERENCE)
+	$(BIN)/avatar bench --reference $(REFERENCE) --markdown runs/performance-table.md
 
 bench-renderer: install
 	$(BIN)/python benchmarks/bench_renderer.py --data $(DATA) --pairs $(PAIRS) \

@@ -144,13 +144,14 @@ async def _av_sync(engine: Engine) -> float:
 
     async with AvatarSession(engine, realtime=False, seed=5) as s:
         uid = await s.say({"text": SENTENCES[0], "tts": True})
+        speech = s.timelines[uid].speech
         items = await _drain(s, uid)
     video = [i for i in items if isinstance(i, VideoFrame)]
     audio = [i for i in items if isinstance(i, AudioChunk)]
     if not audio:
         raise RuntimeError("the TTS utterance produced no audio")
     audio_t0 = audio[0].pts / engine.fps  # when the first sample plays, on the video clock
-    speech = engine.tts.synthesize(SENTENCES[0])  # the same (deterministic) synthesis
+    assert speech is not None
     # Visemes of at least one frame always show (frame-centre sampling); shorter ones may not.
     onsets = [audio_t0 + v.start_s for v in phonemes_to_visemes(speech.phonemes)[1:]
               if v.end_s - v.start_s >= 1.0 / engine.fps]

@@ -50,11 +50,14 @@ def _loaded_after(statement: str) -> set[str]:
 
 def test_runtime_loads_neither_torch_nor_fastapi() -> None:
     mods = _loaded_after(
-        "import avatar_runtime, avatar_runtime.bundle, avatar_runtime.render.raster"
+        "import avatar_runtime, avatar_runtime.bundle, avatar_runtime.render.raster, "
+        "avatar_runtime.session, avatar_runtime.media, avatar_runtime.bench, avatar_runtime.cli; "
+        "avatar_runtime.cli.build_parser()"
     )
     assert "torch" not in mods
     assert "fastapi" not in mods and "starlette" not in mods
     assert "avatar_runtime.render.raster" in mods  # the import really happened
+    assert "avatar_runtime.session.session" in mods and "training.cli" in mods
 
 
 def test_server_loads_no_torch() -> None:

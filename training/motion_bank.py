@@ -4,17 +4,17 @@ space, which the runtime replays on top of the animation net so that the head st
 Why: the animation net is trained with an MSE, so it predicts the *expected* Z_eyes and Z_pose
 for a viseme sequence and a style. Blinks, saccades and small head drifts are not predictable
 from visemes, so their expectation is flat: on silence the net's eyes never blink and its head
-never moves, and during speech it blinks about 30 times less often than the actor (we measured
-0.4 % of frames with the blink weight above 0.5 against 13.8 % in the captures, docs/runtime.md).
-Sampling N(0, I) in the priors' latent space does not help either (no blink in 1600 frames: the
-KL weight is 1e-4, so the posterior is far from the unit Gaussian and blinks are rare, large
-events, not Gaussian noise).
+never moves (``benchmarks/eval_idle.py``: 0.0 % blink frames and a rotation std of 0.0000 rad,
+against 3.5 % and 0.032 rad in the captured takes). Sampling N(0, I) in the priors' latent space
+does not help either (we tried: no blink in 1600 frames; the KL weight is 1e-4, so the posterior
+is far from the unit Gaussian, and blinks are rare, large events, not Gaussian noise).
 
 So the bank keeps the priors' posterior means of real training windows, each centred on its own
 mean over time (what is left is the motion, not the pose or gaze the style sets), with the
 window's z_style. At run time the session adds a chain of the windows nearest to the current
 style to the net's latents before the prior decoders (``avatar_runtime/animation/motion.py``);
-decoded, that gives the actor's blink rate (10.9 % of idle frames) and head motion.
+decoded, idle blinks on 1.8-4.7 % of frames depending on the style, with a rotation std of
+0.021-0.025 rad (docs/runtime.md).
 """
 
 from __future__ import annotations

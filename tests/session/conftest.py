@@ -20,6 +20,11 @@ BUNDLE = Path(__file__).resolve().parents[2] / "avatars" / "default"
 
 
 @pytest.fixture(scope="session")
+def bundle_dir() -> Path:
+    return BUNDLE
+
+
+@pytest.fixture(scope="session")
 def bundle():
     with load_bundle(BUNDLE) as b:
         yield b

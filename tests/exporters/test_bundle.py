@@ -1,0 +1,46 @@
+"""The bundle writer on the committed artifacts: a bundle that verifies, renders, and replaces the
+old one only after its proof."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from avatar_runtime.bundle import Role, load_bundle
+from avatar_runtime.errors import RenderError
+
+pytestmark = [pytest.mark.gl, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def sources():
+    from exporters.bundle import load_sources
+
+    return load_sources()
+
+
+def test_write_bundle_proves_and_replaces_atomically(sources, tmp_path, monkeypatch) -> None:
+    from exporters import bundle as writer
+
+    out = tmp_path / "avatar"
+    report = writer.write_bundle(sources, out, name="test-avatar")
+    assert report["proof"]["frames"] == report["proof"]["expected"] > 20
+    assert max(report["parity"].values()) < 1e-4 and len(report["parity"]) == len(Role)
+    with load_bundle(out) as b:
+        m = b.manifest
+        assert m.name == "test-avatar" and set(m.components) == set(Role)
+        assert m.default_style == "neutral" and "sad" in m.styles
+        assert m.motion_bank is not None and m.style_map is not None
+        assert m.provenance.git_commit and "renderer" in m.provenance.metrics
+    before = (out / "manifest.json").read_text()
+
+    def broken(root, text=writer.PROVE_TEXT):
+        raise RenderError("proof failed on purpose")
+
+    monkeypatch.setattr(writer, "prove_bundle", broken)
+    with pytest.raises(RenderError, match="on purpose"):
+        writer.write_bundle(sources, out, name="test-avatar")
+    assert (out / "manifest.json").read_text() == before  # the old bundle is untouched
+    assert (tmp_path / "avatar.partial" / "manifest.json").is_file()  # left for a look
+    assert json.loads(before)["style_map"]["box"][2] > 0
