@@ -39,6 +39,21 @@ def _colour(value: str) -> tuple[int, int, int]:
     return (int(text[0:2], 16), int(text[2:4], 16), int(text[4:6], 16))
 
 
+def _style(value: str) -> str | list[float]:
+    """A preset name, or comma-separated numbers (2: a point, 128: a z_style)."""
+    if "," not in value:
+        return value
+    try:
+        numbers = [float(v) for v in value.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is neither a preset name nor numbers "
+                                         "separated by commas") from None
+    if len(numbers) not in (2, 128):
+        raise argparse.ArgumentTypeError(f"a style takes 2 numbers (a point) or 128 (a z_style), "
+                                         f"not {len(numbers)}")
+    return numbers
+
+
 def _render(args: argparse.Namespace) -> int:
     import time
 
@@ -47,10 +62,7 @@ def _render(args: argparse.Namespace) -> int:
     from avatar_runtime.media import open_writer
     from avatar_runtime.session import Engine, iter_offline
 
-    style = args.style
-    if style is not None and "," in style:
-        style = [float(v) for v in style.split(",")]
-    utterance = {"text": args.text, "tts": args.tts, "style": style}
+    utterance = {"text": args.text, "tts": args.tts, "style": args.style}
     t0 = time.perf_counter()
     with Engine(args.bundle, args.profile, allow_cpu_fallback=args.allow_cpu_fallback) as engine:
         timeline, batches = iter_offline(engine, utterance, seed=args.seed)
@@ -82,7 +94,8 @@ def _add_runtime_commands(sub) -> None:
     p.add_argument("text", help="what to say")
     p.add_argument("-o", "--out", required=True,
                    help="out.webm (alpha), out.mp4 (over --background) or a folder for PNGs")
-    p.add_argument("--style", help="a preset name, 'x,y' in the 2-D style space, or 128 values")
+    p.add_argument("--style", type=_style,
+                   help="a preset name, 'x,y' in the 2-D style space, or 128 values")
     p.add_argument("--tts", action="store_true", help="speak with espeak-ng and mux the audio")
     p.add_argument("--bundle", type=Path, default=None, help="bundle (default avatars/default)")
     p.add_argument("--profile", default="cpu", choices=("cpu", "paper"))

@@ -68,13 +68,20 @@ class Event:
 Frame = VideoFrame | AudioChunk | Event
 
 
+MAX_BACKLOG = 3000
+"""Most items (audio chunks and events) that may wait for a reader: two minutes of frames."""
+
+
 class FrameQueue:
     """The session's outbound queue: at most ``max_video`` video frames wait; when a slow reader
     lets it fill, the oldest video frame is dropped (``dropped`` counts them). Audio and events
-    are never dropped. ``close()`` ends the reader's iteration after what is queued."""
+    are never dropped, so a reader that stops reading altogether is an error once
+    ``max_backlog`` items wait (``put`` raises). ``close()`` ends the reader's iteration after
+    what is queued."""
 
-    def __init__(self, max_video: int) -> None:
+    def __init__(self, max_video: int, max_backlog: int = MAX_BACKLOG) -> None:
         self.max_video = max_video
+        self.max_backlog = max_backlog
         self._items: deque[Frame] = deque()
         self._video = 0
         self._ready = asyncio.Event()
@@ -84,8 +91,18 @@ class FrameQueue:
         self.dropped = 0
 
     def put(self, item: Frame) -> None:
+        """Queue ``item`` (see the class docstring).
+
+        Raises:
+            AvatarError: ``max_backlog`` items are already waiting for the reader.
+        """
         if self._closed:
             return
+        if len(self._items) >= self.max_backlog:
+            from avatar_runtime.errors import AvatarError
+
+            raise AvatarError(f"the reader fell {len(self._items)} items behind; the session "
+                              "stops rather than hold more")
         if isinstance(item, VideoFrame):
             if self._video >= self.max_video:
                 for i, old in enumerate(self._items):

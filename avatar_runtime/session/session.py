@@ -30,7 +30,14 @@ from pydantic import ValidationError
 from avatar_runtime.bundle.loader import Bundle
 from avatar_runtime.errors import AvatarError, ParameterError
 from avatar_runtime.session.engine import Engine
-from avatar_runtime.session.frames import AudioChunk, Event, Frame, FrameQueue, VideoFrame
+from avatar_runtime.session.frames import (
+    MAX_BACKLOG,
+    AudioChunk,
+    Event,
+    Frame,
+    FrameQueue,
+    VideoFrame,
+)
 from avatar_runtime.session.track import Track, TrackFrame
 from avatar_runtime.session.utterance import Style, Timeline, Utterance, resolve_timeline
 
@@ -87,6 +94,8 @@ class AvatarSession:
         self.fps = self.engine.fps
         self._queue: FrameQueue | None = None
         self._max_video = max_video_queue
+        self.max_backlog = MAX_BACKLOG
+        """Items that may wait for the reader before the session stops (``FrameQueue``)."""
         self._task: asyncio.Task | None = None
         self._said: dict[str, float] = {}
         self.timelines: dict[str, Timeline] = {}
@@ -110,6 +119,8 @@ class AvatarSession:
     def _check_open(self) -> None:
         if self._closed:
             raise AvatarError("this session is closed")
+        if self.error is not None:
+            raise AvatarError(f"this session stopped after an error: {self.error}")
 
     async def say(self, utterance: Utterance | str | dict) -> str:
         """Queue an utterance; returns its id. Frames start once the one before it has ended.
@@ -179,7 +190,7 @@ class AvatarSession:
 
     def _start(self) -> None:
         if self._task is None and not self._closed:
-            self._queue = FrameQueue(self._max_video)
+            self._queue = FrameQueue(self._max_video, self.max_backlog)
             self._task = asyncio.get_running_loop().create_task(self._run())
 
     async def _run(self) -> None:

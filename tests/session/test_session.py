@@ -34,7 +34,7 @@ def test_text_in_frames_out(engine) -> None:
     async def run():
         async with AvatarSession(engine, realtime=False, seed=0) as s:
             uid = await s.say(TEXT)
-            return uid, await _until_end(s, uid, extra=3)
+            return uid, await _until_end(s, uid, extra=30)
 
     uid, items = asyncio.run(run())
     video = [i for i in items if isinstance(i, VideoFrame)]
@@ -49,6 +49,12 @@ def test_text_in_frames_out(engine) -> None:
     # clear background, opaque face (the U-Net leaves a speck of up to 30/255 on the corner pixel)
     assert frame.matte[4, 4] == 0 and frame.matte[128, 128] == 255
     assert not any(f.repeated for f in video)
+    # the pixels of the mouth move while it speaks and hardly at all in the idle after it
+    mouth = lambda fs: np.stack([f.rgba[140:175, 96:160, :3] for f in fs]).astype(float)  # noqa: E731
+    speaking = [f for f in mine if f.viseme != 0]
+    idle = [f for f in video if f.utterance_id is None and f.pts > mine[-1].pts + 8]
+    motion = lambda fs: np.abs(np.diff(mouth(fs), axis=0)).mean()  # noqa: E731
+    assert len(idle) > 10 and motion(speaking) > 3 * motion(idle)
 
 
 def test_tts_audio_follows_the_frames(engine) -> None:
@@ -166,3 +172,19 @@ def test_closed_session_refuses_work(engine) -> None:
     asyncio.run(run())
     with pytest.raises(ParameterError, match="style"):
         AvatarSession(engine, style={"preset": "x", "point": [0, 0]})
+
+
+def test_a_reader_that_never_reads_stops_the_session(engine) -> None:
+    async def run():
+        async with AvatarSession(engine, realtime=False, seed=0, max_video_queue=10**6) as s:
+            s.max_backlog = 40  # frames pile up, as with a reader that went away
+            await s.say(TEXT)
+            await asyncio.wait_for(s._task, 60)  # the producer stops on the overflow
+            assert s.error is not None
+            with pytest.raises(AvatarError, match="stopped after an error"):
+                await s.say(TEXT)
+            with pytest.raises(AvatarError, match="behind"):
+                async for _ in s.frames():
+                    pass
+
+    asyncio.run(run())
