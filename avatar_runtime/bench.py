@@ -232,7 +232,10 @@ def run_bench(args) -> int:
     result["seconds"] = round(time.perf_counter() - t0, 1)
     if args.markdown is not None:
         Path(args.markdown).write_text(markdown(result))
-    print(json.dumps(result, indent=None if args.json else 2))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(markdown(result), end="")
     return 0
 
 
