@@ -12,7 +12,11 @@ offers no ``CUDAExecutionProvider`` (install ``onnxruntime-gpu``).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+
+HEAVY_ROLES = frozenset({"renderer_unet"})
+"""Component roles that get the profile's full ``ort_threads`` (``Profile.for_role``)."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,15 @@ class Profile:
             raise ValueError(f"Profile {self.name!r} has ort_threads {self.ort_threads} (< 1).")
         if self.batch < 1:
             raise ValueError(f"Profile {self.name!r} has batch {self.batch} (< 1).")
+
+    def for_role(self, role: str) -> Profile:
+        """The profile one component runs with: the renderer gets ``ort_threads``; the small
+        models (face decoders, animation net, priors, style decoder) get one thread, which is as
+        fast for them (4.6 ms per face decoder either way) and leaves the other core to the
+        renderer beside them (docs/performance.md)."""
+        if role in HEAVY_ROLES or self.ort_threads == 1:
+            return self
+        return dataclasses.replace(self, ort_threads=1)
 
     @property
     def needs_cuda(self) -> bool:

@@ -135,7 +135,8 @@ class Bundle:
 
         Args:
             role: the component role.
-            profile: providers and threads; defaults to the profile given to ``load_bundle``.
+            profile: providers and threads (per role: ``Profile.for_role``); defaults to the
+                profile given to ``load_bundle``.
 
         Raises:
             ManifestError: the manifest has no component with that role.
@@ -147,7 +148,8 @@ class Bundle:
             raise ManifestError(
                 f"{role!r} is not a component role known to {MANIFEST_NAME}.", path=MANIFEST_NAME
             ) from None
-        return self._model(key_role, self.profile if profile is None else profile, verify=True)
+        p = self.profile if profile is None else profile
+        return self._model(key_role, p.for_role(key_role.value), verify=True)
 
     def _model(self, role: Role, profile: Profile, *, verify: bool) -> OnnxModel:
         spec = self.manifest.components.get(role)
@@ -232,7 +234,7 @@ def load_bundle(path: str | os.PathLike[str], profile: Profile | None = None) ->
         manifest = _verify_tree(root, source.name if tempdir is not None else root.name)
         bundle = Bundle(root, manifest, source=source, profile=profile, tempdir=tempdir)
         for role in manifest.components:
-            bundle._model(role, profile, verify=False)
+            bundle._model(role, profile.for_role(role.value), verify=False)
     except BaseException:
         if tempdir is not None:
             shutil.rmtree(tempdir, ignore_errors=True)

@@ -17,7 +17,6 @@ RGBA with the matte. ``z_style(style)`` turns a preset, vector or 2-D point into
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from collections import defaultdict
@@ -100,8 +99,7 @@ class Engine:
 
     def _load(self, renderer: str | Path | None) -> None:
         b, p = self.bundle, self.profile
-        light = dataclasses.replace(p, ort_threads=1)  # small models: one thread is as fast
-        model = lambda role: b.model(role, light)  # noqa: E731
+        model = lambda role: b.model(role, p)  # noqa: E731 (threads per role: Profile.for_role)
         self.manifest = b.manifest
         self.fps = b.manifest.fps
         self.animator = Animator(model(Role.ANIMATION_NET), model(Role.EYES_PRIOR_DECODER),
@@ -110,11 +108,12 @@ class Engine:
         self.eyes = model(Role.FACE_EYES_DECODER)
         self.style_2d = model(Role.STYLE_DECODER_2D)
         if renderer is None:
-            self.refiner = Refiner(b.model(Role.RENDERER_UNET, p))
+            self.refiner = Refiner(model(Role.RENDERER_UNET))
         else:
             from avatar_runtime.bundle.onnx_model import OnnxModel
 
-            self.refiner = Refiner(OnnxModel(renderer, profile=p, label=Path(renderer).name))
+            self.refiner = Refiner(OnnxModel(renderer, profile=p.for_role(Role.RENDERER_UNET),
+                                             label=Path(renderer).name))
         self.motion = (None if b.manifest.motion_bank is None else
                        MotionBank.load(b.path_of(b.manifest.motion_bank), self.animator.fields))
         self.size = (p.size, p.size)

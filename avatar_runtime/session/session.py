@@ -210,9 +210,11 @@ class AvatarSession:
                     if self.realtime and behind > 0 and can_repeat:
                         # late: these slots are past; they repeat an image, the animation and
                         # the audio move on, and the next frame rendered is one still ahead
-                        pending.append((self.track.advance(behind), None))
+                        pending.append((await asyncio.to_thread(self.track.advance, behind),
+                                        None))
                         continue
-                    frames = self.track.advance(batch)
+                    # off the loop: every 25 frames this runs the animation net (~3 ms)
+                    frames = await asyncio.to_thread(self.track.advance, batch)
                     params = np.stack([tf.params for tf in frames])
                     pending.append((frames, asyncio.wrap_future(engine.submit(params))))
                 frames, future = pending.popleft()
