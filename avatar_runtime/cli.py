@@ -64,7 +64,8 @@ def _render(args: argparse.Namespace) -> int:
 
     utterance = {"text": args.text, "tts": args.tts, "style": args.style}
     t0 = time.perf_counter()
-    with Engine(args.bundle, args.profile, allow_cpu_fallback=args.allow_cpu_fallback) as engine:
+    with Engine(args.bundle, args.profile, allow_cpu_fallback=args.allow_cpu_fallback,
+                size=args.size) as engine:
         timeline, batches = iter_offline(engine, utterance, seed=args.seed)
         speech = timeline.speech
         with open_writer(args.out, size=engine.size, fps=engine.fps, codec=args.codec,
@@ -101,6 +102,7 @@ def _add_runtime_commands(sub) -> None:
     p.add_argument("--profile", default="cpu", choices=("cpu", "paper"))
     p.add_argument("--allow-cpu-fallback", action="store_true",
                    help="let the paper profile run on the CPU when CUDA is missing")
+    p.add_argument("--size", type=int, help="frame size in pixels (default: the profile's)")
     p.add_argument("--codec", choices=("vp8", "vp9"), help="WebM codec (default vp8)")
     p.add_argument("--background", type=_colour, default=(255, 255, 255),
                    help="MP4 background colour #RRGGBB (default #ffffff)")

@@ -16,6 +16,10 @@
   (5 levels, 64 filters, factor 4; the same graph as the trained one, random weights) for the
   reference path of ``avatar bench``: its speed is the paper U-Net's, its pictures mean nothing.
 
+* ``python -m exporters tiny-bundle --out DIR [--size 128]`` writes the tiny test bundle
+  (``exporters/tiny_bundle.py``): untrained tiny-preset models through the same bundle writer,
+  for server and client tests that check mechanics.
+
 The bundle builder is ``avatar export`` (``exporters/bundle.py``, ``exporters/cli.py``).
 """
 
@@ -94,6 +98,15 @@ def _reference_unet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tiny_bundle(args: argparse.Namespace) -> int:
+    from exporters.tiny_bundle import build_tiny_bundle
+
+    report = build_tiny_bundle(args.out, size=args.size, seed=args.seed)
+    print(f"wrote {report['path']}: {report['files']} files, {report['bytes'] / 1e6:.1f} MB; "
+          f"proof {report['proof']['frames']} frames")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the exporter command line; returns the exit status."""
     parser = argparse.ArgumentParser(prog="python -m exporters", description=__doc__.split("\n")[0])
@@ -122,6 +135,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/reference/renderer_unet_paper.onnx"))
     p.add_argument("--size", type=int, default=256, help="parity-check size (default 256)")
     p.set_defaults(func=_reference_unet)
+    p = sub.add_parser("tiny-bundle", help="the tiny test bundle: untrained tiny-preset models, "
+                       "exported and proved like a real one (for tests of mechanics)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--size", type=int, default=128, help="output size (default 128)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_tiny_bundle)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -34,3 +34,15 @@ def synth_tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("synth") / "tiny"
     build_dataset(get_config("tiny"), root, progress=False)
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory):
+    """The tiny test bundle (``exporters/tiny_bundle.py``; 128 px, 4 MB, about 15 s to build),
+    once per session: untrained tiny-preset models through the real exporter, for tests of
+    mechanics. Tests must not modify it."""
+    from exporters.tiny_bundle import build_tiny_bundle
+
+    root = tmp_path_factory.mktemp("bundles") / "tiny"
+    build_tiny_bundle(root)
+    return root

@@ -75,6 +75,9 @@ class Engine:
         tts: a TTS engine; None: espeak-ng, created on first use.
         renderer: another ``renderer_unet`` ONNX file to refine with (the benchmark's reference
             path); default: the bundle's.
+        size: frame width and height in pixels; default: the profile's (``cpu`` 256, ``paper``
+            512). The models are fully convolutional; a bundle made for another size (e.g. the
+            128 px tiny test bundle) is best run at its ``output_size``.
 
     Raises:
         BundleError: the bundle or one of its files does not verify.
@@ -83,7 +86,7 @@ class Engine:
 
     def __init__(self, bundle: Bundle | str | Path, profile: Profile | str = "cpu", *,
                  allow_cpu_fallback: bool = False, tts: TTSEngine | None = None,
-                 renderer: str | Path | None = None) -> None:
+                 renderer: str | Path | None = None, size: int | None = None) -> None:
         self.profile = resolve_profile(profile, allow_cpu_fallback=allow_cpu_fallback)
         self._owns_bundle = not isinstance(bundle, Bundle)
         self.bundle = load_bundle(bundle, self.profile) if self._owns_bundle else bundle
@@ -91,6 +94,9 @@ class Engine:
         self._tts = tts
         self._tts_lock = threading.Lock()
         self.raster: RasterThread | None = None
+        if size is not None and size < 16:
+            raise ParameterError(f"a frame size of {size} px is too small")
+        self.size = (size or self.profile.size,) * 2
         try:
             self._load(renderer)
         except BaseException:
@@ -116,7 +122,9 @@ class Engine:
                                              label=Path(renderer).name))
         self.motion = (None if b.manifest.motion_bank is None else
                        MotionBank.load(b.path_of(b.manifest.motion_bank), self.animator.fields))
-        self.size = (p.size, p.size)
+        if self.size[0] % self.refiner.size_multiple:
+            raise ParameterError(f"the renderer takes sizes that are multiples of "
+                                 f"{self.refiner.size_multiple} px, not {self.size[0]}")
         self.raster = RasterThread.from_bundle(b, self.size)
         self.frontend = TextFrontend(fps=self.fps)
         self._prepare_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="prepare")
