@@ -132,15 +132,14 @@ class AvatarSession:
         self._check_open()
         utt = parse_model(Utterance, utterance, "utterance")
         said = time.perf_counter()
-        loop = asyncio.get_running_loop()
         engine = self.engine
-        tts = engine.tts if utt.tts else None
-        timeline = await loop.run_in_executor(None, lambda: resolve_timeline(
-            utt, engine.frontend, tts, max_duration_s=self.max_duration_s))
-        if utt.style is not None:
+        if utt.style is not None:  # before the text and TTS work: a bad style fails fast
             styles, times = style_keyframes(engine, utt.style)
         else:
             styles, times = self.track.style[None], [0.0]
+        tts = engine.tts if utt.tts else None
+        timeline = await asyncio.get_running_loop().run_in_executor(None, lambda: resolve_timeline(
+            utt, engine.frontend, tts, max_duration_s=self.max_duration_s))
         self._check_open()
         uid = uuid.uuid4().hex[:12]
         self._said[uid] = said
@@ -158,7 +157,8 @@ class AvatarSession:
         return self.track.interrupt(None if utterance_id in (None, "all") else utterance_id)
 
     async def set_style(self, style: Any) -> None:
-        """The style idle (and utterances without their own style) continue in."""
+        """The session's style: what idle shows (blended in) and what later utterances without
+        a style of their own are spoken in. An utterance's own style is for it alone."""
         self._check_open()
         styles, _ = style_keyframes(self.engine, parse_model(Style, style, "style"))
         self.track.set_style(styles[-1])

@@ -87,7 +87,6 @@ class Segment:
     start: int
     uid: str | None = None
     timeline: Timeline | None = None
-    end_style: np.ndarray | None = None
 
     @property
     def stop(self) -> int:
@@ -148,7 +147,7 @@ class Track:
 
     def _idle(self, start: int) -> Segment:
         clip = self.clip(np.full(IDLE_FRAMES, SIL, np.int64), self.style[None], [0.0])
-        return Segment("idle", clip, start, end_style=self.style)
+        return Segment("idle", clip, start)
 
     def enqueue(self, uid: str, timeline: Timeline, styles: np.ndarray,
                 times_s: list[float]) -> None:
@@ -156,7 +155,7 @@ class Track:
         if len(timeline.visemes) == 0:
             raise ParameterError("an utterance needs at least one frame")
         seg = Segment("utterance", self.clip(timeline.visemes, styles, times_s), -1, uid,
-                      timeline, end_style=np.asarray(styles[-1], np.float32))
+                      timeline)
         with self._lock:
             self.queue.append(seg)
 
@@ -171,7 +170,8 @@ class Track:
             self._pending.append(("started", uid))
 
     def set_style(self, z_style: np.ndarray) -> None:
-        """The style idle continues in; applied at once when idle (blended)."""
+        """The session's style: idle is in it (at once, blended, when idle; after the utterance
+        playing otherwise), and so are utterances queued later without a style of their own."""
         with self._lock:
             self.style = np.asarray(z_style, np.float32)
             if self.current.kind == "idle":
@@ -186,8 +186,6 @@ class Track:
             cur = self.current
             if cur.kind == "utterance" and (uid is None or cur.uid == uid):
                 stopped.insert(0, cur.uid)
-                if cur.end_style is not None:
-                    self.style = cur.end_style
                 self._switch(self._idle(self.cursor), hold=True)
             self._pending += [("interrupted", u) for u in stopped if u is not None]
             return [u for u in stopped if u is not None]
@@ -214,8 +212,6 @@ class Track:
         cur, f = self.current, self.cursor
         if cur.kind == "utterance" and f >= cur.stop:
             events.append(("ended", cur.uid or ""))
-            if cur.end_style is not None:
-                self.style = cur.end_style
         if cur.kind == "idle" and self.queue or f >= cur.stop:
             nxt = self.queue.popleft() if self.queue else self._idle(f)
             self._switch(nxt, hold=cur.kind == "utterance" or f >= cur.stop or self._blending)
