@@ -282,8 +282,9 @@ class RendererNetConfig:
 
     levels: int = 5
     """Resolution levels (paper: 5)."""
-    filters: int = 12
-    """Channels at the first level, doubling per level (paper: 64)."""
+    filters: int = 16
+    """Channels at the first level, doubling per level (paper: 64; cpu 16, a multiple of the
+    16-channel blocks onnxruntime's CPU convolutions use, docs/renderer.md)."""
     factor: int = 4
     """Spatial down-sampling per level (paper: "a scaling factor of 4 (instead of 2)": we read
     it as the pooling factor, since channel growth is separately "64 filters (instead of 32)"
