@@ -11,7 +11,8 @@ Figures (``--json``: one object with these keys):
 * ``fps_aggregate_2``: frames per second of two unpaced sessions on one engine, together;
 * ``ttff_ms_p50`` / ``ttff_ms_p95``: ``say()`` to the utterance's first frame, in a paced session
   that is idling, over ``--ttff-runs`` utterances;
-* ``realtime``: the share of repeated (late) frames in 1 and 2 paced sessions;
+* ``realtime``: the share of repeated (late) frames in 1 and 2 paced sessions saying the same
+  text, after their first second;
 * ``av_sync_ms_max``: the largest gap between a viseme's onset in the video and its phoneme's
   onset in the TTS audio, in a TTS utterance as the session emits them;
 * ``peak_rss_mb``, ``machine`` (CPU, cores, GL renderer, ORT version and providers);
@@ -75,20 +76,14 @@ def _long_text(seconds: float) -> str:
     return " ".join(text)
 
 
-async def _drain(session: AvatarSession, uid: str, *, stop_after: int | None = None,
-                 interrupt: bool = False) -> list[Any]:
-    """Items of ``uid`` up to its end (or ``stop_after`` video frames, then interrupt)."""
+async def _drain(session: AvatarSession, uid: str) -> list[Any]:
+    """The frames, audio and events of utterance ``uid``, up to its end."""
     items = []
     async for item in session.frames():
-        if isinstance(item, VideoFrame) and item.utterance_id == uid or \
-                isinstance(item, (AudioChunk, Event)) and item.utterance_id == uid:
+        if getattr(item, "utterance_id", None) == uid:
             items.append(item)
         if isinstance(item, Event) and item.utterance_id == uid and item.kind != "started":
             break
-        video = sum(isinstance(i, VideoFrame) for i in items)
-        if stop_after is not None and video >= stop_after and interrupt:
-            await session.interrupt(uid)
-            stop_after = None
     return items
 
 
@@ -104,12 +99,18 @@ async def _fps(engine: Engine, sessions: int, text: str) -> float:
     return sum(counts) / (time.perf_counter() - t0)
 
 
+SETTLE_FRAMES = 25
+"""Frames of a paced session not counted as late: the first second fills the pipeline."""
+
+
 async def _realtime(engine: Engine, sessions: int, text: str) -> float:
-    """Share of repeated frames over ``sessions`` paced sessions saying ``text``."""
+    """Share of repeated frames over ``sessions`` paced sessions saying ``text``, after their
+    first ``SETTLE_FRAMES``."""
     async def one(seed: int) -> tuple[int, int]:
         async with AvatarSession(engine, realtime=True, seed=seed) as s:
             uid = await s.say(text)
             frames = [i for i in await _drain(s, uid) if isinstance(i, VideoFrame)]
+            frames = frames[SETTLE_FRAMES:]
             return sum(f.repeated for f in frames), len(frames)
 
     results = await asyncio.gather(*(one(k) for k in range(sessions)))
@@ -197,8 +198,8 @@ def measure(engine: Engine, *, seconds: float, ttff_runs: int) -> dict[str, Any]
     stage = _stage_ms(engine, SENTENCES[1])
     fps1 = asyncio.run(_fps(engine, 1, text))
     fps2 = asyncio.run(_fps(engine, 2, text))
-    rt1 = asyncio.run(_realtime(engine, 1, SENTENCES[2]))
-    rt2 = asyncio.run(_realtime(engine, 2, SENTENCES[2]))
+    rt1 = asyncio.run(_realtime(engine, 1, text))
+    rt2 = asyncio.run(_realtime(engine, 2, text))
     ttff = asyncio.run(_ttff(engine, ttff_runs))
     return {
         "fps_single": round(fps1, 2), "fps_aggregate_2": round(fps2, 2),

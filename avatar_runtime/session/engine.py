@@ -9,8 +9,8 @@ through in turn, a two-stage pipeline:
 * ``refine(raster)``: the neural renderer (the profile's threads), on the *refine* worker.
 
 ``submit(params)`` chains the two, so frame k+1 is decoded and rasterized while frame k is
-refined: on two cores that raised the cpu profile from 23 frames per second (the stages one after
-another) to 28 (docs/performance.md). More workers would only oversubscribe the cores.
+refined: on two cores that raises the cpu profile from about 20 frames per second (the stages one
+after another) to 26 (docs/performance.md). More workers would only oversubscribe the cores.
 ``render(params)`` is the same, synchronous: (N, 518) animation parameters -> (N, H, W, 4) uint8
 RGBA with the matte. ``z_style(style)`` turns a preset, vector or 2-D point into a ``z_style``.
 """

@@ -154,10 +154,9 @@ class Track:
         """Queue an utterance; it starts when the one playing ends (at once from idle)."""
         if len(timeline.visemes) == 0:
             raise ParameterError("an utterance needs at least one frame")
-        seg = Segment("utterance", self.clip(timeline.visemes, styles, times_s), -1, uid,
-                      timeline)
-        with self._lock:
-            self.queue.append(seg)
+        with self._lock:  # the motion chain draws from the track's generator
+            clip = self.clip(timeline.visemes, styles, times_s)
+            self.queue.append(Segment("utterance", clip, -1, uid, timeline))
 
     def play_now(self, uid: str, timeline: Timeline, styles: np.ndarray,
                  times_s: list[float]) -> None:
