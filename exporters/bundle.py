@@ -249,7 +249,8 @@ def prove_bundle(root: str | Path, text: str = PROVE_TEXT) -> dict[str, Any]:
     from avatar_runtime.session import render_offline
 
     t0 = time.perf_counter()
-    result = render_offline(root, text)
+    size = Manifest.load_json((Path(root) / MANIFEST_NAME).read_bytes()).output_size[0]
+    result = render_offline(root, text, size=size)  # at the size the bundle was made for
     n, expected = len(result.frames), result.expected_frames
     if abs(n - expected) > 1 or n == 0:
         raise RenderError(f"{root}: the proof render gave {n} frames for {expected} expected")

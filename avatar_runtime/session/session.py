@@ -84,8 +84,13 @@ class AvatarSession:
                  max_video_queue: int = 8, max_duration_s: float = 120.0) -> None:
         self._owns_engine = not isinstance(engine, Engine)
         self.engine = Engine(engine, profile) if self._owns_engine else engine
-        styles, _ = style_keyframes(self.engine, parse_model(Style, style, "style")) \
-            if style is not None else (self.engine.z_style(None)[None], None)
+        try:
+            styles, _ = style_keyframes(self.engine, parse_model(Style, style, "style")) \
+                if style is not None else (self.engine.z_style(None)[None], None)
+        except BaseException:
+            if self._owns_engine:
+                self.engine.close()
+            raise
         seed = int(np.random.default_rng().integers(2**31)) if seed is None else seed
         self.track = Track(self.engine.animator, styles[-1], motion=self.engine.motion,
                            seed=seed, fps=self.engine.fps)
