@@ -188,3 +188,29 @@ def test_a_reader_that_never_reads_stops_the_session(engine) -> None:
                     pass
 
     asyncio.run(run())
+
+
+def test_two_sessions_share_an_engine_and_close_apart(engine) -> None:
+    """Two sessions on one engine: closing one mid-utterance leaves the other whole."""
+    async def run():
+        a = AvatarSession(engine, realtime=False, seed=1)
+        b = AvatarSession(engine, realtime=False, seed=2)
+        uid_a, uid_b = await a.say(TEXT), await b.say(TEXT)
+
+        async def read_a() -> int:
+            n = 0
+            async for item in a.frames():
+                n += isinstance(item, VideoFrame) and item.utterance_id == uid_a
+                if n == 10:
+                    await a.aclose()  # from inside its own reader
+            return n
+
+        n_a, items_b = await asyncio.gather(read_a(), _until_end(b, uid_b))
+        await b.aclose()
+        return n_a, uid_b, items_b
+
+    n_a, uid_b, items_b = asyncio.run(run())
+    assert 10 <= n_a <= 12
+    duration = engine.frontend.run(TEXT, lead_s=0.2, trail_s=0.2).duration_s
+    mine = [i for i in items_b if isinstance(i, VideoFrame) and i.utterance_id == uid_b]
+    assert abs(len(mine) - round(duration * 25)) <= 1
