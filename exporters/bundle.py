@@ -76,7 +76,7 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
     for a real capture, else the synthetic rig's frontal plate of the cpu dataset (seed 2026).
     """
     from training.animation_infer import load_animation_models
-    from training.data.rig import background_plate, rig_cameras
+    from training.data.rig import background_plate, frontal_camera
     from training.face_params import load_params
     from training.head.build import build_head
     from training.models.face_vae import REGIONS
@@ -90,8 +90,7 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
     net, net_meta = load_renderer(renderer, "renderer")
     size = size or int(net_meta.get("size", 256))
     head, atlas, _ = build_head()
-    cams = rig_cameras(3, size)
-    front = next(name for name, cam in cams.items() if abs(cam.rotation[0, 2]) < 1e-9)
+    front, camera = frontal_camera(size)
     plate = (np.asarray(Image.open(background).convert("RGB")) if background is not None
              else background_plate(front, size, 2026))
     presets = json.loads((Path(animation) / "presets.json").read_text())
@@ -102,7 +101,7 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
     return BundleSources(
         face=face_models, face_meta=face_meta, animation=anim, animation_meta=anim_meta,
         renderer=net, renderer_meta=net_meta, params=load_params(Path(face) / "params.npz"),
-        presets=presets, head=head, atlas=atlas, background=plate, camera=cams[front],
+        presets=presets, head=head, atlas=atlas, background=plate, camera=camera,
         size=size, default_style="neutral" if "neutral" in presets else None, metrics=metrics)
 
 
@@ -129,27 +128,19 @@ def _export_models(src: BundleSources, models_dir: Path) -> dict[str, float]:
 
 def _style_map(src: BundleSources, path: Path) -> dict[str, Any]:
     """Render the style map over the training windows' 2D range; returns its manifest entry."""
-    from avatar_runtime.text.frontend import TextFrontend
     from training.animation_infer import style_of, style_to_2d
-    from training.style_map import MAP_SENTENCE, render_style_map
+    from training.style_map import style_map_over
     from training.style_presets import training_windows
 
-    windows = training_windows(src.params)
-    z = style_of(src.animation, [src.params.x[t][a:b] for t, a, b in windows])
-    points = style_to_2d(src.animation, z)
-    lo, hi = np.percentile(points, 3, axis=0), np.percentile(points, 97, axis=0)
-    extent = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
-    visemes = TextFrontend().run(MAP_SENTENCE, lead_s=0.2, trail_s=0.2).visemes
-    image = render_style_map(
-        src.animation, src.face["mouth"], src.face["eyes"], src.head, src.atlas, visemes, extent,
-        grid=STYLE_MAP_GRID, cell=STYLE_MAP_CELL,
-        presets={n: np.array(p["point_2d"]) for n, p in src.presets.items()})
+    z = style_of(src.animation, [src.params.x[t][a:b] for t, a, b in
+                                 training_windows(src.params)])
+    image, extent, box = style_map_over(
+        src.animation, src.face["mouth"], src.face["eyes"], src.head, src.atlas,
+        style_to_2d(src.animation, z),
+        {n: np.array(p["point_2d"]) for n, p in src.presets.items()},
+        grid=STYLE_MAP_GRID, cell=STYLE_MAP_CELL)
     image.save(path, optimize=True)
-    # render_style_map puts a 28 px axis margin at the left and the bottom; cell centres sit at
-    # the extent's grid points, so the extent spans from the first to the last cell centre.
-    margin, half = 28, STYLE_MAP_CELL // 2
-    span = (STYLE_MAP_GRID - 1) * STYLE_MAP_CELL
-    return {"image": path.name, "extent": extent, "box": (margin + half, half, span, span)}
+    return {"image": path.name, "extent": extent, "box": box}
 
 
 def _file_entry(root: Path, path: Path) -> dict[str, Any]:

@@ -62,7 +62,7 @@ def tiny_sources(size: int = 128, seed: int = 0) -> BundleSources:
     """``BundleSources`` of untrained tiny-preset models (see the module docstring)."""
     from training.animation_infer import models_for, style_of, style_to_2d
     from training.configs import animation_preset, face_preset, renderer_preset, to_dict
-    from training.data.rig import background_plate, rig_cameras
+    from training.data.rig import background_plate, frontal_camera
     from training.face_params import N_PARAMS, FaceParams
     from training.head.build import build_head
     from training.models.face_vae import FaceVAE, b_owners
@@ -100,9 +100,8 @@ def tiny_sources(size: int = 128, seed: int = 0) -> BundleSources:
     presets = {name: {"z_style": z[i].tolist(), "point_2d": points[i].tolist(),
                       "description": "a random window of the tiny test bundle"}
                for i, name in enumerate(("neutral", "happy", "sad"))}
-    cams = rig_cameras(3, size)
-    front = next(n for n, c in cams.items() if abs(c.rotation[0, 2]) < 1e-9)
-    raster = _raster(takes["take1"][::25], face, head, atlas, cams[front], size)
+    front, camera = frontal_camera(size)
+    raster = _raster(takes["take1"][::25], face, head, atlas, camera, size)
     fit_loss = fit_passthrough(renderer, raster)
     note: dict[str, Any] = {"tiny_test_bundle": "untrained tiny-preset models and random face "
                                                 "parameters; for tests of mechanics only",
@@ -113,7 +112,7 @@ def tiny_sources(size: int = 128, seed: int = 0) -> BundleSources:
         renderer=renderer, renderer_meta={"config": {"net": to_dict(net_cfg)},
                                           "data_hash": "untrained-tiny"},
         params=params, presets=presets, head=head, atlas=atlas,
-        background=background_plate(front, size, seed), camera=cams[front], size=size,
+        background=background_plate(front, size, seed), camera=camera, size=size,
         default_style="neutral", metrics=note)
 
 

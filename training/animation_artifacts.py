@@ -41,7 +41,7 @@ from training.evaluate.animation_eval import (
 from training.evaluate.face_eval import half_rounded
 from training.evaluate.style_pictures import plot_style_space
 from training.face_params import FaceParams, load_params, merge_params
-from training.style_map import MAP_SENTENCE, render_style_map, save_style_map
+from training.style_map import save_style_map, style_map_over
 from training.style_presets import find_presets
 
 FP16_TOLERANCE = 0.01
@@ -146,13 +146,8 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
     windows, _ = style_windows(data, params)
     z = style_of(shipped, [params.x[w.take][w.start:w.stop] for w in windows])
     points = style_to_2d(shipped, z)
-    lo, hi = np.percentile(points, 3, axis=0), np.percentile(points, 97, axis=0)
-    from avatar_runtime.text.frontend import TextFrontend
-
-    visemes = TextFrontend().run(MAP_SENTENCE, lead_s=0.2, trail_s=0.2).visemes
-    image = render_style_map(shipped, mouth, eyes, head, atlas, visemes,
-                             (lo[0], hi[0], lo[1], hi[1]),
-                             presets={n: np.array(p["point_2d"]) for n, p in presets.items()})
+    image, _, _ = style_map_over(shipped, mouth, eyes, head, atlas, points,
+                                 {n: np.array(p["point_2d"]) for n, p in presets.items()})
     save_style_map(image, out / "style_map.jpg")
     if docs is not None:
         docs = Path(docs)

@@ -107,3 +107,23 @@ def restore_gan_state(trainer: Any, prefix: str, weights: dict[str, torch.Tensor
     trainer.gen.set_state(state["rng"])
     trainer.step, trainer.train_s = meta["step"], meta["train_s"]
     trainer.history, trainer.val_history = meta["history"], meta["val_history"]
+
+
+def resume_gan(trainer: Any, prefix: str, name: str, saved_config: Any,
+               free: Sequence[str]) -> bool:
+    """Resume a model + discriminator trainer from checkpoint ``name`` of ``trainer.out_dir``
+    when there is one (``check_resume``, then ``restore_gan_state``); True when it did.
+
+    ``saved_config(meta_config)`` rebuilds the checkpoint's config as a dict comparable with
+    ``to_dict(trainer.config)``.
+    """
+    from training.checkpoints import has_checkpoint, load_checkpoint
+    from training.configs import to_dict
+
+    if not has_checkpoint(trainer.out_dir, name):
+        return False
+    weights, meta, state = load_checkpoint(trainer.out_dir, name, train_state=True)
+    check_resume(trainer.out_dir, meta, trainer.data_hash, saved_config(meta["config"]),
+                 to_dict(trainer.config), free)
+    restore_gan_state(trainer, prefix, weights, meta, state)
+    return True

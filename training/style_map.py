@@ -22,6 +22,8 @@ from training.face_params import POSE, decode_params
 
 MAP_SENTENCE = "Hello, how are you doing today?"
 BACKGROUND = (236, 236, 232)
+MARGIN = 28
+"""Pixels left of and below the grid, for the axis labels."""
 
 
 def face_camera(size: int) -> PinholeCamera:
@@ -67,7 +69,7 @@ def render_style_map(
                                   eyes=tex_e)
     finally:
         raster.close()
-    margin = 28
+    margin = MARGIN
     sheet = Image.new("RGB", (grid * cell + margin, grid * cell + margin), BACKGROUND)
     draw = ImageDraw.Draw(sheet)
     for i, rgba in enumerate(out.rgba):
@@ -88,6 +90,27 @@ def render_style_map(
                         (r + 1) * cell - 2], outline=(200, 60, 60), width=2)
         draw.text((margin + c * cell + 6, r * cell + 4), name, fill=(200, 60, 60))
     return sheet
+
+
+def style_map_over(
+    models: dict[str, nn.Module], mouth: nn.Module, eyes: nn.Module, head, atlas: np.ndarray,
+    points: np.ndarray, presets: dict[str, np.ndarray], *, grid: int = 5, cell: int = 160,
+) -> tuple[Image.Image, tuple[float, float, float, float], tuple[int, int, int, int]]:
+    """The map of ``MAP_SENTENCE`` over the 3rd-97th percentile box of ``points`` (the training
+    windows in the 2D space); returns (image, extent (x0, x1, y0, y1), box).
+
+    ``box`` is the pixel rectangle (left, top, width, height) the extent spans: cell centres sit
+    on the extent's grid points, so it runs from the first cell centre to the last.
+    """
+    from avatar_runtime.text.frontend import TextFrontend
+
+    lo, hi = np.percentile(points, 3, axis=0), np.percentile(points, 97, axis=0)
+    extent = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+    visemes = TextFrontend().run(MAP_SENTENCE, lead_s=0.2, trail_s=0.2).visemes
+    image = render_style_map(models, mouth, eyes, head, atlas, visemes, extent, grid=grid,
+                             cell=cell, presets=presets)
+    span = (grid - 1) * cell
+    return image, extent, (MARGIN + cell // 2, cell // 2, span, span)
 
 
 def save_style_map(image: Image.Image, path: str | Path) -> Path:

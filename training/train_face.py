@@ -26,7 +26,6 @@ import torch.nn.functional as F
 from avatar_runtime.render.head import HeadModel
 from training.checkpoints import (
     CheckpointError,
-    has_checkpoint,
     load_checkpoint,
     save_checkpoint,
 )
@@ -35,7 +34,7 @@ from training.data.dataset import CaptureDataset
 from training.data.face_frames import RegionFrames, load_region
 from training.models.face_vae import REGIONS, FaceVAE, b_owners, kl_divergence, working_shape
 from training.models.patch_discriminator import PatchDiscriminator, lsgan_d_loss, lsgan_g_loss
-from training.step_loop import bf16_autocast, check_resume, gan_state, restore_gan_state, run_steps
+from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("l1", "b_mse", "kl", "adv_g", "adv_d")
@@ -125,14 +124,8 @@ class RegionTrainer:
 
     def resume(self) -> bool:
         """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
-        if not has_checkpoint(self.out_dir, CHECKPOINT):
-            return False
-        weights, meta, state = load_checkpoint(self.out_dir, CHECKPOINT, train_state=True)
-        check_resume(self.out_dir, meta, self.data_hash,
-                     to_dict(face_config_from_dict(meta["config"])), to_dict(self.config),
-                     _RESUME_FREE)
-        restore_gan_state(self, "vae", weights, meta, state)
-        return True
+        return resume_gan(self, "vae", CHECKPOINT,
+                          lambda c: to_dict(face_config_from_dict(c)), _RESUME_FREE)
 
     def train_step(self) -> dict[str, float]:
         """One optimizer step of the VAE (and of the discriminator once it is on)."""

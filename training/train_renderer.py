@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from training.checkpoints import CheckpointError, has_checkpoint, load_checkpoint, save_checkpoint
+from training.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from training.configs import RendererTrainConfig, config_from_dict, to_dict
 from training.data.dataset import CaptureDataset
 from training.data.render_pairs import RenderPairs
@@ -41,7 +41,7 @@ from training.render_losses import (
     perceptual_loss,
     ramped,
 )
-from training.step_loop import bf16_autocast, check_resume, gan_state, restore_gan_state, run_steps
+from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("perc", "adv_g", "pri", "bin", "reg", "adv_d")
@@ -131,14 +131,9 @@ class RendererTrainer:
 
     def resume(self) -> bool:
         """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
-        if not has_checkpoint(self.out_dir, CHECKPOINT):
-            return False
-        weights, meta, state = load_checkpoint(self.out_dir, CHECKPOINT, train_state=True)
-        check_resume(self.out_dir, meta, self.data_hash,
-                     to_dict(config_from_dict(RendererTrainConfig, meta["config"])),
-                     to_dict(self.config), _RESUME_FREE)
-        restore_gan_state(self, "net", weights, meta, state)
-        return True
+        return resume_gan(self, "net", CHECKPOINT,
+                          lambda c: to_dict(config_from_dict(RendererTrainConfig, c)),
+                          _RESUME_FREE)
 
     def batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(I_orig RGBA, captured RGB, plate RGB) of a random augmented batch, NCHW in [0, 1]."""

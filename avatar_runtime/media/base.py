@@ -7,6 +7,7 @@ manager. The kinds themselves live in ``writers.py``.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from pathlib import Path
 from types import TracebackType
 
@@ -47,7 +48,7 @@ def check_colour(colour: tuple[int, int, int]) -> np.ndarray:
     return c.astype(np.uint32)
 
 
-class FrameWriter:
+class FrameWriter(ABC):
     """Writes RGBA frames (and optionally mono PCM) to one output; use it as a context manager.
 
     Leaving the ``with`` normally closes the writer (flushes the encoders, writes the file);
@@ -161,17 +162,21 @@ class FrameWriter:
         return batch
 
     # Subclass hooks.
-    def _start_video(self) -> None:
+    def _start_video(self) -> None:  # noqa: B027 (optional hook: PNGs need no set-up)
         """Called once, when the frame size becomes known."""
 
+    @abstractmethod
     def _write_frames(self, batch: np.ndarray) -> None:
-        raise NotImplementedError
+        """Encode or store a checked (N, H, W, 4) uint8 batch."""
 
+    @abstractmethod
     def _write_audio(self, pcm: np.ndarray) -> None:
-        raise NotImplementedError
+        """Encode or store checked int16 mono samples."""
 
+    @abstractmethod
     def _finish(self) -> None:
-        raise NotImplementedError
+        """Flush and put the output in place (a clean close)."""
 
+    @abstractmethod
     def _discard(self) -> None:
-        raise NotImplementedError
+        """Remove what was written (an abort)."""

@@ -145,7 +145,8 @@ class Engine:
             return self._tts
 
     def z_style(self, style: StyleValue | None) -> np.ndarray:
-        """The (128,) float32 ``z_style`` of ``style`` (None: the bundle's default preset).
+        """The (128,) float32 ``z_style`` of ``style`` (None: the bundle's default preset; for a
+        bundle without presets, zeros, the style encoder's prior mean).
 
         Raises:
             ParameterError: an unknown preset, or no style given to a bundle without presets.

@@ -152,19 +152,22 @@ class Track:
     def enqueue(self, uid: str, timeline: Timeline, styles: np.ndarray,
                 times_s: list[float]) -> None:
         """Queue an utterance; it starts when the one playing ends (at once from idle)."""
+        with self._lock:
+            self.queue.append(self._utterance(uid, timeline, styles, times_s))
+
+    def _utterance(self, uid: str, timeline: Timeline, styles: np.ndarray,
+                   times_s: list[float]) -> Segment:
+        """An utterance segment (under the lock: the motion chain draws from ``rng``)."""
         if len(timeline.visemes) == 0:
             raise ParameterError("an utterance needs at least one frame")
-        with self._lock:  # the motion chain draws from the track's generator
-            clip = self.clip(timeline.visemes, styles, times_s)
-            self.queue.append(Segment("utterance", clip, -1, uid, timeline))
+        clip = self.clip(timeline.visemes, styles, times_s)
+        return Segment("utterance", clip, -1, uid, timeline)
 
     def play_now(self, uid: str, timeline: Timeline, styles: np.ndarray,
                  times_s: list[float]) -> None:
         """Start an utterance at the next frame with no blend (an offline render's first)."""
-        self.enqueue(uid, timeline, styles, times_s)
         with self._lock:
-            seg = self.queue.pop()
-            self._switch(seg, hold=True)
+            self._switch(self._utterance(uid, timeline, styles, times_s), hold=True)
             self.blend_start = -BLEND_FRAMES
             self._pending.append(("started", uid))
 

@@ -48,6 +48,12 @@ def rig_cameras(n: int, size: int, *, distance_m: float = 0.62) -> dict[str, Pin
     return cams
 
 
+def frontal_camera(size: int, n: int = 3) -> tuple[str, PinholeCamera]:
+    """(name, camera) of the rig's yaw-0 camera: the serving camera's view."""
+    k = camera_yaws_deg(n).index(0.0)
+    return f"cam{k}", rig_cameras(n, size)[f"cam{k}"]
+
+
 def _soft_box(x: np.ndarray, y: np.ndarray, box: np.ndarray, edge: float) -> np.ndarray:
     x0, y0, x1, y1 = box
     ramp = lambda d: np.clip(d / edge + 0.5, 0.0, 1.0)  # noqa: E731
