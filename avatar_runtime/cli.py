@@ -57,30 +57,19 @@ def _style(value: str) -> str | list[float]:
 def _render(args: argparse.Namespace) -> int:
     import time
 
-    import numpy as np
-
-    from avatar_runtime.media import open_writer
-    from avatar_runtime.session import Engine, iter_offline
+    from avatar_runtime.session import Engine, render_to_file
 
     utterance = {"text": args.text, "tts": args.tts, "style": args.style}
     t0 = time.perf_counter()
     with Engine(args.bundle, args.profile, allow_cpu_fallback=args.allow_cpu_fallback,
                 size=args.size) as engine:
-        timeline, batches = iter_offline(engine, utterance, seed=args.seed)
-        speech = timeline.speech
-        with open_writer(args.out, size=engine.size, fps=engine.fps, codec=args.codec,
-                         background=args.background, overwrite=args.overwrite,
-                         audio_rate_hz=None if speech is None else speech.sample_rate_hz) as out:
-            if speech is not None:  # the audio starts with the speech, after the lead silence
-                lead = round(timeline.speech_start * speech.sample_rate_hz / engine.fps)
-                out.write_audio(np.concatenate([np.zeros(lead, np.int16), speech.pcm]))
-            for _, rgba in batches:
-                out.write(rgba)
+        n = render_to_file(engine, utterance, args.out, seed=args.seed, codec=args.codec,
+                           background=args.background, overwrite=args.overwrite)
         seconds = time.perf_counter() - t0
-        n = out.frames_written
+    audio = " with TTS audio" if args.tts else ""
     print(f"wrote {args.out}: {n} frames ({n / engine.fps:.2f} s at {engine.fps} fps, "
           f"{engine.size[0]}x{engine.size[1]}) in {seconds:.1f} s "
-          f"({n / seconds:.1f} frames/s){' with TTS audio' if speech is not None else ''}")
+          f"({n / seconds:.1f} frames/s){audio}")
     return 0
 
 

@@ -8,7 +8,12 @@ from __future__ import annotations
 
 from avatar_runtime.session.engine import Engine, StageTimes
 from avatar_runtime.session.frames import AudioChunk, Event, Frame, VideoFrame
-from avatar_runtime.session.offline import OfflineRender, iter_offline, render_offline
+from avatar_runtime.session.offline import (
+    OfflineRender,
+    iter_offline,
+    render_offline,
+    render_to_file,
+)
 from avatar_runtime.session.session import AvatarSession
 from avatar_runtime.session.track import BLEND_FRAMES, Track
 from avatar_runtime.session.utterance import Keyframe, Style, StyleValue, Timeline, Utterance
@@ -31,4 +36,5 @@ __all__ = [
     "VideoFrame",
     "iter_offline",
     "render_offline",
+    "render_to_file",
 ]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -41,17 +42,23 @@ MOUTH, EYES, POSE = slice(0, 256), slice(256, 512), slice(512, 518)
 
 
 class StageTimes:
-    """Milliseconds spent per stage and frames per stage, summed (thread-safe)."""
+    """Milliseconds spent per stage and frames per stage, summed (thread-safe).
+
+    ``listeners`` are called with ``(stage, ms, frames)`` for every batch (e.g. the server's
+    metrics); they run on the worker thread and must be quick."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.ms: dict[str, float] = defaultdict(float)
         self.frames: dict[str, int] = defaultdict(int)
+        self.listeners: list[Callable[[str, float, int], None]] = []
 
     def add(self, stage: str, ms: float, frames: int) -> None:
         with self._lock:
             self.ms[stage] += ms
             self.frames[stage] += frames
+        for listener in self.listeners:
+            listener(stage, ms, frames)
 
     def per_frame(self) -> dict[str, float]:
         """Stage -> mean ms per frame."""

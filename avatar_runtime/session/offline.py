@@ -46,11 +46,17 @@ class OfflineRender:
 
 
 def iter_offline(engine: Engine, utterance: Utterance | str | dict, *, seed: int = 0,
-                 batch: int = 4) -> tuple[Timeline, Iterator[tuple[list[TrackFrame], np.ndarray]]]:
-    """The utterance's timeline and an iterator of (track frames, RGBA batch), in order."""
+                 batch: int = 4, max_duration_s: float = 120.0,
+                 ) -> tuple[Timeline, Iterator[tuple[list[TrackFrame], np.ndarray]]]:
+    """The utterance's timeline and an iterator of (track frames, RGBA batch), in order.
+
+    Raises:
+        ParameterError / TextError / TimingError: a bad utterance, or one longer than
+            ``max_duration_s``.
+    """
     utt = parse_model(Utterance, utterance, "utterance")
     tts = engine.tts if utt.tts else None
-    timeline = resolve_timeline(utt, engine.frontend, tts)
+    timeline = resolve_timeline(utt, engine.frontend, tts, max_duration_s=max_duration_s)
     style = utt.style
     if style is not None:
         styles, times = style_keyframes(engine, style)
@@ -73,11 +79,13 @@ def iter_offline(engine: Engine, utterance: Utterance | str | dict, *, seed: int
 
 
 def render_offline(source: Engine | Bundle | str | Path, utterance: Utterance | str | dict, *,
-                   profile: str = "cpu", seed: int = 0, **engine_args: Any) -> OfflineRender:
+                   profile: str = "cpu", seed: int = 0, max_duration_s: float = 120.0,
+                   **engine_args: Any) -> OfflineRender:
     """Render ``utterance`` with ``source`` (an engine, or a bundle to load for ``profile``)."""
     engine = source if isinstance(source, Engine) else Engine(source, profile, **engine_args)
     try:
-        timeline, batches = iter_offline(engine, utterance, seed=seed)
+        timeline, batches = iter_offline(engine, utterance, seed=seed,
+                                         max_duration_s=max_duration_s)
         frames, params = [], []
         for tfs, rgba in batches:
             frames.append(rgba)
@@ -86,3 +94,25 @@ def render_offline(source: Engine | Bundle | str | Path, utterance: Utterance | 
     finally:
         if engine is not source:
             engine.close()
+
+
+def render_to_file(engine: Engine, utterance: Utterance | str | dict, path: str | Path, *,
+                   seed: int = 0, max_duration_s: float = 120.0, **writer_args: Any) -> int:
+    """Render ``utterance`` into an encoded file (or PNG directory) as it renders, with the TTS
+    audio starting with the speech after the lead silence; returns the frames written.
+
+    ``writer_args`` go to ``avatar_runtime.media.open_writer`` (``codec``, ``background``,
+    ``overwrite``, ``options``).
+    """
+    from avatar_runtime.media import open_writer
+
+    timeline, batches = iter_offline(engine, utterance, seed=seed, max_duration_s=max_duration_s)
+    speech = timeline.speech
+    with open_writer(path, size=engine.size, fps=engine.fps, **writer_args,
+                     audio_rate_hz=None if speech is None else speech.sample_rate_hz) as out:
+        if speech is not None:
+            lead = round(timeline.speech_start * speech.sample_rate_hz / engine.fps)
+            out.write_audio(np.concatenate([np.zeros(lead, np.int16), speech.pcm]))
+        for _, rgba in batches:
+            out.write(rgba)
+    return out.frames_written

@@ -128,7 +128,8 @@ class AvatarSession:
             raise AvatarError(f"this session stopped after an error: {self.error}")
 
     async def say(self, utterance: Utterance | str | dict) -> str:
-        """Queue an utterance; returns its id. Frames start once the one before it has ended.
+        """Queue an utterance; returns its id. Frames start once the one before it has ended;
+        said before ``frames()`` has a reader, it waits for the reader (the clock starts then).
 
         Raises:
             ParameterError / TextError / TimingError: a bad utterance (nothing is queued).
@@ -152,7 +153,8 @@ class AvatarSession:
         while len(self.timelines) > KEEP_TIMELINES:
             self.timelines.pop(next(iter(self.timelines)))
         self.track.enqueue(uid, timeline, styles, times)
-        self._start()
+        if self._reading:
+            self._start()
         return uid
 
     async def interrupt(self, utterance_id: str | None = None) -> list[str]:

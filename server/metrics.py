@@ -1,0 +1,103 @@
+"""Prometheus metrics of one app (its own registry, so tests can run several apps side by side).
+
+``/metrics`` serves them in the text exposition format. The names are the contract that
+dashboards, the HPA (ops) and the reliability tests read::
+
+    active_sessions                 gauge     sessions that hold a slot (connected or not)
+    sessions_total{outcome}         counter   ended sessions by how they ended (``OUTCOMES``)
+    frames_sent_total               counter   video frames written to WebSockets
+    frames_dropped_total            counter   video frames dropped for slow connections
+    send_queue_depth                gauge     messages waiting in all outbound queues
+    ttff_seconds                    histogram say -> first frame of the utterance
+    stage_seconds{stage}            histogram compute per frame, by stage (decode/raster/refine)
+    ws_close_total{code}            counter   WebSocket closes by code (server's or client's)
+    session_free_seconds            histogram disconnect -> the session's resources freed
+    event_loop_lag_seconds          gauge     how late the loop's 0.25 s ticker last woke
+    bundle_load_failures_total      counter
+    http_requests_total{status}     counter
+"""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.core import GaugeMetricFamily
+
+OUTCOMES = ("closed", "deleted", "disconnected", "idle_timeout", "expired", "slow_consumer",
+            "policy", "error", "drained", "shutdown")
+"""How a session ends: ``closed`` the client closed normally, ``deleted`` DELETE, ``disconnected``
+the connection dropped, ``idle_timeout``, ``expired`` (no stream connected in time),
+``slow_consumer`` (1013), ``policy`` (1008), ``error`` (1011), ``drained`` (1012 after a drain),
+``shutdown`` (1012 at exit)."""
+
+STAGES = ("decode", "raster", "refine")
+
+
+class Metrics:
+    """Every metric of the server, registered in ``registry``."""
+
+    def __init__(self) -> None:
+        self.registry = r = CollectorRegistry()
+        self.active_sessions = Gauge("active_sessions", "Sessions holding a slot", registry=r)
+        self.sessions_total = Counter("sessions_total", "Ended sessions by outcome",
+                                      ["outcome"], registry=r)
+        for outcome in OUTCOMES:
+            self.sessions_total.labels(outcome)
+        self.frames_sent = Counter("frames_sent_total", "Video frames sent", registry=r)
+        self.frames_dropped = Counter("frames_dropped_total",
+                                      "Video frames dropped for slow connections", registry=r)
+        self.send_queue_depth = Gauge("send_queue_depth", "Messages in outbound queues",
+                                      registry=r)
+        self.ttff = Histogram("ttff_seconds", "say -> first frame", registry=r,
+                              buckets=(0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.75, 1, 2, 5, 10))
+        self.stage = Histogram("stage_seconds", "Compute per frame by stage", ["stage"],
+                               registry=r, buckets=(0.001, 0.0025, 0.005, 0.01, 0.02, 0.03,
+                                                    0.05, 0.1, 0.25, 1))
+        self.ws_close = Counter("ws_close_total", "WebSocket closes by code", ["code"],
+                                registry=r)
+        self.session_free = Histogram("session_free_seconds", "Disconnect -> session freed",
+                                      registry=r, buckets=(0.01, 0.05, 0.1, 0.25, 0.5, 1, 2, 5))
+        self.loop_lag = Gauge("event_loop_lag_seconds", "Lateness of the loop ticker",
+                              registry=r)
+        self.bundle_failures = Counter("bundle_load_failures_total", "Bundles that failed to load",
+                                       registry=r)
+        self.http_requests = Counter("http_requests_total", "HTTP responses by status",
+                                     ["status"], registry=r)
+        self._process = _ProcessCollector()
+        r.register(self._process)
+
+    def observe_stage(self, stage: str, ms: float, frames: int) -> None:
+        """``StageTimes`` listener: one batch of ``frames`` took ``ms`` in ``stage``."""
+        if frames > 0:
+            self.stage.labels(stage).observe(ms / 1e3 / frames)
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+class _ProcessCollector:
+    """RSS, open fds, asyncio tasks and threads of this process, read at scrape time."""
+
+    def collect(self):  # noqa: ANN201 (prometheus collector protocol)
+        import asyncio
+        import os
+        import threading
+
+        rss = 0
+        try:
+            with open("/proc/self/statm") as f:
+                rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        except OSError:
+            pass
+        try:
+            fds = len(os.listdir("/proc/self/fd"))
+        except OSError:
+            fds = 0
+        try:
+            tasks = len(asyncio.all_tasks())
+        except RuntimeError:
+            tasks = 0
+        for name, doc, value in (("process_resident_bytes", "Resident memory", rss),
+                                 ("process_open_fds_count", "Open file descriptors", fds),
+                                 ("asyncio_tasks", "Tasks of the event loop", tasks),
+                                 ("process_threads", "Threads", threading.active_count())):
+            yield GaugeMetricFamily(name, doc, value=value)

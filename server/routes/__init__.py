@@ -1,0 +1,1 @@
+"""The server's routes, one module per area (health, avatars, sessions, render, stream, debug)."""

@@ -1,0 +1,147 @@
+"""The server's one settings object and the uvicorn flags that go with it.
+
+Every field is read from the environment as ``AVATAR_<FIELD>`` (``AVATAR_MAX_SESSIONS=4``; lists
+as JSON, ``AVATAR_API_KEYS='["k1","k2"]'``) or from a ``.env`` file. Nothing is created at import
+time: ``create_app(settings)`` takes one, ``get_settings()`` builds it from the environment when a
+command needs it. ``uvicorn_options(settings)`` is the one place the production uvicorn flags live;
+``avatar serve`` and the tests' real server both use it, so tests run what production runs.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) only ever means this machine."""
+    host = host.strip("[]").lower()
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def default_bundles() -> Path:
+    """The directory of ``avatars/default`` (the working directory's, else the checkout's)."""
+    from avatar_runtime.cli import default_bundle
+
+    return default_bundle().parent
+
+
+class Settings(BaseSettings):
+    """What an operator sets (docs/server.md has the table; every field is ``AVATAR_<FIELD>``)."""
+
+    model_config = SettingsConfigDict(env_prefix="AVATAR_", env_nested_delimiter="__",
+                                      env_file=".env", env_ignore_empty=True, extra="ignore")
+
+    env: Literal["development", "production"] = "development"
+    """``production`` refuses debug fault hooks (``faults``)."""
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    bundles: Path = Field(default_factory=default_bundles)
+    """A directory of avatar bundles: each sub-directory with a manifest.json is one avatar, its
+    directory name the avatar id."""
+    profile: Literal["cpu", "paper"] = "cpu"
+    allow_cpu_fallback: bool = False
+    """Let the ``paper`` profile run on the CPU when CUDA is missing (slow; for trying it out)."""
+    max_sessions: Annotated[int, Field(ge=1, le=1024)] = 2
+    """Sessions at once across all keys. Each streams 25 fps whether it speaks or idles; on two
+    cores one 256 px stream stays real time and two share the cores (docs/server.md)."""
+    max_sessions_per_key: Annotated[int, Field(ge=1, le=1024)] = 2
+    sessions_per_minute_per_key: Annotated[int, Field(ge=1, le=100_000)] = 10
+    """Session creations a key may make in any 60 s."""
+    api_keys: list[SecretStr] = []
+    """Bearer keys for REST; empty: the API is open, which is only allowed on a loopback host."""
+    allowed_origins: list[str] = []
+    """Origins (``scheme://host[:port]``) a browser may open the stream from, besides the
+    server's own loopback origins. A connection without an Origin header (not a browser) needs
+    only its ticket."""
+    max_text_chars: Annotated[int, Field(ge=1, le=20_000)] = 2000
+    """Longest text of one utterance, counted after normalization."""
+    max_utterance_s: Annotated[float, Field(gt=0, le=600)] = 30.0
+    """Longest utterance, however it is given (text, timings or TTS)."""
+    max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = 256 * 1024
+    """Largest REST request body; larger gets a JSON 413."""
+    ws_max_message_bytes: Annotated[int, Field(ge=1024, le=2**24)] = 65536
+    """Largest WebSocket message a client may send (uvicorn closes 1009 above it)."""
+    ticket_ttl_s: Annotated[float, Field(gt=0, le=600)] = 30.0
+    """How long a stream ticket is valid; a session nobody connects to ends when it lapses."""
+    idle_timeout_s: Annotated[float, Field(gt=0, le=86_400)] = 300.0
+    """A connected session with no utterance and no client message for this long is closed."""
+    drain_timeout_s: Annotated[float, Field(ge=0, le=3600)] = 30.0
+    """How long a drain waits for running utterances before closing sessions with 1012."""
+    send_queue_frames: Annotated[int, Field(ge=1, le=64)] = 4
+    """Video frames that may wait for one slow connection; the oldest is dropped beyond."""
+    slow_client_lag_s: Annotated[float, Field(gt=0, le=60)] = 2.0
+    """A connection whose oldest waiting message is this far behind the stream is closed 1013."""
+    send_timeout_s: Annotated[float, Field(gt=0, le=60)] = 2.0
+    """One WebSocket send that takes longer closes the connection 1013."""
+    control_messages_per_s: Annotated[float, Field(gt=0, le=10_000)] = 20.0
+    """Sustained client messages per second per connection (bursts of twice that); a flood
+    closes 1008."""
+    ws_ping_interval_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+    ws_ping_timeout_s: Annotated[float, Field(gt=0, le=600)] = 10.0
+    graceful_shutdown_s: Annotated[float, Field(ge=0, le=3600)] = 20.0
+    forwarded_allow_ips: str = "127.0.0.1"
+    """Proxies whose X-Forwarded-* headers are trusted."""
+    access_log: bool = False
+    """uvicorn's access log (off: request lines would show whatever a client put in a URL)."""
+    faults: bool = False
+    """Debug fault hooks (``POST /debug/faults``) for reliability tests; refused in production."""
+    seed: int | None = None
+    """Seeds every session's motion (tests); None: random."""
+
+    @model_validator(mode="after")
+    def _check(self) -> Settings:
+        if not self.api_keys and not is_loopback(self.host):
+            raise ValueError(f"serving on {self.host} without API keys would be open to the "
+                             "network; set AVATAR_API_KEYS or serve on 127.0.0.1")
+        if self.faults and self.env == "production":
+            raise ValueError("AVATAR_FAULTS is a debug switch and is refused with "
+                             "AVATAR_ENV=production")
+        if self.max_sessions_per_key > self.max_sessions:
+            self.max_sessions_per_key = self.max_sessions
+        for origin in self.allowed_origins:
+            if origin == "*" or "://" not in origin or origin.endswith("/"):
+                raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] "
+                                 "(no wildcard, no trailing slash)")
+        return self
+
+    def key_values(self) -> list[str]:
+        return [k.get_secret_value() for k in self.api_keys]
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """Settings from the environment, built once (for commands, not for tests)."""
+    return Settings()
+
+
+def uvicorn_options(settings: Settings) -> dict[str, Any]:
+    """The uvicorn ``Config`` arguments production runs with (RELIABILITY.md item 4)."""
+    return {
+        "host": settings.host,
+        "port": settings.port,
+        "ws": "websockets-sansio",
+        "ws_max_size": settings.ws_max_message_bytes,
+        "ws_per_message_deflate": False,
+        "ws_ping_interval": settings.ws_ping_interval_s,
+        "ws_ping_timeout": settings.ws_ping_timeout_s,
+        "timeout_graceful_shutdown": settings.graceful_shutdown_s,
+        "server_header": False,
+        "proxy_headers": True,
+        "forwarded_allow_ips": settings.forwarded_allow_ips,
+        "access_log": settings.access_log,
+        "lifespan": "on",
+        "log_level": "info",
+    }

@@ -1,0 +1,328 @@
+"""One WebSocket connection: a receive task, a pump, a sender, and a bounded queue between.
+
+    runtime frames() --pump--> OutQueue (bounded) --sender--> WebSocket
+    WebSocket --receive task--> say / interrupt / set_style / ping
+
+The four tasks live in one ``TaskGroup``: whichever ends the connection (the client leaving, a
+close the server decides, a pipeline error) cancels the others, and ``finally`` frees the
+session, so a disconnect frees it as soon as the receive task sees it.
+
+**Slow consumers.** The pump never waits for the client. The queue holds at most
+``send_queue_frames`` video frames; a new one drops the oldest (counted in
+``frames_dropped_total``); audio and control messages are never dropped. A connection whose
+oldest waiting message is ``slow_client_lag_s`` behind the newest, or whose one send takes over
+``send_timeout_s``, is closed with 1013. One slow client therefore costs a few frames of memory
+and never slows the others: they share no queue.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from avatar_runtime.errors import AvatarError
+from avatar_runtime.session import AudioChunk, Event, VideoFrame
+from server.auth import TokenBucket
+from server.protocol import (
+    CloseCode,
+    Interrupt,
+    Ping,
+    Say,
+    SetStyle,
+    StreamClose,
+    pack_audio,
+    pack_video,
+    parse_client,
+)
+
+if TYPE_CHECKING:
+    from server.app import ServerState
+    from server.sessions import ServerSession
+
+log = logging.getLogger("server")
+STATS_S = 1.0
+
+
+class ClientGone(Exception):  # noqa: N818 (a signal, not an error)
+    """The client closed or dropped the connection (``code`` as the server saw it)."""
+
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+@dataclass(slots=True)
+class Outbound:
+    data: bytes | str
+    pts: int
+    utterance_id: str | None = None
+    video: bool = False
+
+
+class OutQueue:
+    """The connection's outbound messages (module docstring for the policy)."""
+
+    def __init__(self, max_video: int, state: ServerState) -> None:
+        self.max_video = max_video
+        self._items: deque[Outbound] = deque()
+        self._video = 0
+        self._ready = asyncio.Event()
+        self._metrics = state.metrics
+        self.dropped = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def put(self, item: Outbound) -> None:
+        if item.video and self._video >= self.max_video:
+            for i, old in enumerate(self._items):
+                if old.video:
+                    del self._items[i]
+                    self._video -= 1
+                    self._dropped(1)
+                    break
+        self._video += item.video
+        self._items.append(item)
+        self._metrics.send_queue_depth.inc()
+        self._ready.set()
+
+    def _dropped(self, n: int) -> None:
+        self.dropped += n
+        self._metrics.frames_dropped.inc(n)
+        self._metrics.send_queue_depth.dec(n)
+
+    def drop_utterances(self, ids: set[str]) -> None:
+        """Forget queued video and audio of interrupted utterances (their events stay)."""
+        keep = deque(i for i in self._items if not (isinstance(i.data, bytes)
+                                                    and i.utterance_id in ids))
+        video = sum(i.video for i in keep)
+        self._metrics.send_queue_depth.dec(len(self._items) - len(keep))
+        self.dropped += self._video - video
+        self._metrics.frames_dropped.inc(self._video - video)
+        self._items, self._video = keep, video
+
+    def lag_frames(self, newest_pts: int) -> int:
+        return newest_pts - self._items[0].pts if self._items else 0
+
+    async def get(self) -> Outbound:
+        while not self._items:
+            self._ready.clear()
+            await self._ready.wait()
+        item = self._items.popleft()
+        self._video -= item.video
+        self._metrics.send_queue_depth.dec()
+        return item
+
+    def clear(self) -> None:
+        self._metrics.send_queue_depth.dec(len(self._items))
+        self._items.clear()
+        self._video = 0
+
+
+class Connection:
+    """The stream of one session (module docstring)."""
+
+    def __init__(self, ws: WebSocket, session: ServerSession, state: ServerState) -> None:
+        self.ws, self.session, self.state = ws, session, state
+        s = state.settings
+        self.queue = OutQueue(s.send_queue_frames, state)
+        self.bucket = TokenBucket(s.control_messages_per_s, 2 * s.control_messages_per_s)
+        self.frames_sent = 0
+        self.done = asyncio.Event()
+        self._close_requested = asyncio.Event()
+        self._close: tuple[StreamClose, str] | None = None
+        self._pts = 0
+
+    @property
+    def frames_dropped(self) -> int:
+        return self.queue.dropped
+
+    def request_close(self, close: StreamClose, outcome: str) -> None:
+        """Ask the connection to end with ``close`` (from the manager: DELETE, idle, drain)."""
+        if self._close is None:
+            self._close = (close, outcome)
+        self._close_requested.set()
+
+    def _control(self, message: dict) -> None:
+        self.queue.put(Outbound(json.dumps(message), self._pts))
+
+    async def run(self) -> None:
+        """Stream until the connection ends; always frees the session."""
+        close: StreamClose | None = None
+        outcome, client_code = "error", None
+        try:
+            self._control(self._ready_message())
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._receive())
+                tg.create_task(self._pump())
+                tg.create_task(self._send())
+                tg.create_task(self._watch())
+        except* ClientGone as group:
+            client_code = group.exceptions[0].code  # type: ignore[attr-defined]
+            outcome = "closed" if client_code in (1000, 1001) else "disconnected"
+        except* StreamClose as group:
+            close = group.exceptions[0]  # type: ignore[assignment]
+            outcome = self._close[1] if self._close is not None else _outcome(close)
+        except* Exception as group:
+            exc = group.exceptions[0]
+            log.error("stream of session %s failed: %s", self.session.id[:8], exc,
+                      exc_info=not isinstance(exc, AvatarError))
+            close = StreamClose(CloseCode.INTERNAL, "internal", "the avatar pipeline failed "
+                                "for this session")
+        freed_from = time.perf_counter()
+        try:
+            if close is not None:
+                await self._close_with(close)
+            code = close.code if close is not None else client_code
+            self.state.metrics.ws_close.labels(str(code)).inc()
+        finally:
+            self.queue.clear()
+            await self.state.manager.free(self.session, outcome)
+            self.state.metrics.session_free.observe(time.perf_counter() - freed_from)
+            self.done.set()
+
+    def _ready_message(self) -> dict:
+        a = self.session.avatar
+        w, h = a.engine.size
+        return {"type": "ready", "protocol": 1, "session_id": self.session.id,
+                "avatar": a.id, "fps": a.engine.fps, "width": w, "height": h,
+                "video_format": "rgba", "audio_format": "pcm_s16le"}
+
+    async def _close_with(self, close: StreamClose) -> None:
+        with contextlib.suppress(Exception):
+            async with asyncio.timeout(1.0):
+                await self.ws.send_text(json.dumps(close.final_message()))
+                await self.ws.close(int(close.code), close.reason)
+
+    async def _receive(self) -> None:
+        while True:
+            message = await self.ws.receive()
+            if message["type"] == "websocket.disconnect":
+                raise ClientGone(int(message.get("code") or 1005))
+            text = message.get("text")
+            if text is None:
+                raise StreamClose(CloseCode.POLICY, "binary_not_accepted",
+                                  "the server takes JSON text messages only")
+            if not self.bucket.take():
+                raise StreamClose(CloseCode.POLICY, "message_flood", "more than "
+                                  f"{self.state.settings.control_messages_per_s:g} messages a "
+                                  "second")
+            self.session.touch()
+            try:
+                await self._handle(parse_client(_with_session_tts(text, self.session.tts)))
+            except (ValueError, AvatarError) as exc:
+                self._control({"type": "error", "code": "invalid_request",
+                               "message": str(exc)[:500]})
+
+    async def _handle(self, m: Say | Interrupt | SetStyle | Ping) -> None:
+        runtime = self.session.runtime
+        if isinstance(m, Say):
+            uid = await runtime.say(m.utterance)
+            tl = runtime.timelines[uid]
+            self._control({"type": "queued", "request_id": m.request_id, "utterance_id": uid,
+                           "duration_s": tl.duration_s, "frames": len(tl.visemes)})
+        elif isinstance(m, Interrupt):
+            stopped = await runtime.interrupt(m.utterance_id)
+            self.queue.drop_utterances(set(stopped))
+            if m.utterance_id is not None and not stopped:
+                self._control({"type": "error", "code": "not_found", "request_id": m.request_id,
+                               "message": f"no utterance {m.utterance_id!r} is playing or "
+                                          "queued"})
+        elif isinstance(m, SetStyle):
+            await runtime.set_style(m.style)
+        else:
+            self._control({"type": "pong", "request_id": m.request_id, "pts": self._pts})
+
+    async def _pump(self) -> None:
+        runtime, fps = self.session.runtime, self.session.avatar.engine.fps
+        limit = round(self.state.settings.slow_client_lag_s * fps)
+        async with contextlib.aclosing(runtime.frames()) as frames:
+            async for item in frames:
+                self._pts = item.pts
+                if isinstance(item, VideoFrame):
+                    self.queue.put(Outbound(pack_video(item.pts, item.utterance_id, item.rgba,
+                                                       repeated=item.repeated),
+                                            item.pts, item.utterance_id, video=True))
+                elif isinstance(item, AudioChunk):
+                    self.queue.put(Outbound(pack_audio(item.pts, item.utterance_id, item.pcm,
+                                                       item.sample_rate_hz),
+                                            item.pts, item.utterance_id))
+                elif isinstance(item, Event):
+                    self._event(item)
+                if self.queue.lag_frames(item.pts) > limit:
+                    raise StreamClose(CloseCode.TRY_AGAIN, "slow_consumer", "the connection "
+                                      f"fell over {self.state.settings.slow_client_lag_s:g} s "
+                                      "behind the stream")
+        raise StreamClose(CloseCode.NORMAL, "session_closed", "the session was closed")
+
+    def _event(self, event: Event) -> None:
+        if event.kind == "started":
+            self.session.touch()
+            ttff = event.info.get("ttff_ms")
+            if ttff is not None:
+                self.state.metrics.ttff.observe(ttff / 1e3)
+        self._control({"type": event.kind, "utterance_id": event.utterance_id,
+                       "pts": event.pts, **event.info})
+        if event.kind == "ended":
+            self.session.touch()
+
+    async def _send(self) -> None:
+        timeout = self.state.settings.send_timeout_s
+        while True:
+            item = await self.queue.get()
+            try:
+                async with asyncio.timeout(timeout):
+                    if isinstance(item.data, str):
+                        await self.ws.send_text(item.data)
+                    else:
+                        await self.ws.send_bytes(item.data)
+            except TimeoutError:
+                raise StreamClose(CloseCode.TRY_AGAIN, "slow_consumer", "a send took over "
+                                  f"{timeout:g} s") from None
+            except (WebSocketDisconnect, OSError, RuntimeError):
+                raise ClientGone(1006) from None
+            if item.video:
+                self.frames_sent += 1
+                self.state.metrics.frames_sent.inc()
+
+    async def _watch(self) -> None:
+        """Stats once a second; a close the manager asked for."""
+        runtime = self.session.runtime
+        while True:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(STATS_S):
+                    await self._close_requested.wait()
+            if self._close is not None:
+                raise self._close[0]
+            self._control({"type": "stats", "pts": self._pts, "frames_sent": self.frames_sent,
+                           "frames_dropped": self.frames_dropped, "repeated": runtime.repeated,
+                           "queue_depth": len(self.queue)})
+
+
+def _with_session_tts(text: str, tts: bool) -> str:
+    """A ``say`` without its own ``tts`` takes the session's (a cheap pre-parse)."""
+    if not tts or '"say"' not in text:
+        return text
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        return text
+    if isinstance(data, dict) and data.get("type") == "say" and "text" in data \
+            and "tts" not in data:
+        data["tts"] = True
+        return json.dumps(data)
+    return text
+
+
+def _outcome(close: StreamClose) -> str:
+    return {CloseCode.TRY_AGAIN: "slow_consumer", CloseCode.POLICY: "policy",
+            CloseCode.INTERNAL: "error", CloseCode.RESTART: "shutdown",
+            CloseCode.NORMAL: "closed"}.get(close.code, "error")
