@@ -54,15 +54,20 @@ class DrainingServer(uvicorn.Server):
         super().__init__(config)
         self._app = app
         self._draining = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def serve(self, sockets: Any = None) -> None:
+        self._loop = asyncio.get_running_loop()
+        await super().serve(sockets)
 
     def handle_exit(self, sig: int, frame: Any) -> None:
         state = getattr(self._app.state, "server", None)
-        if self._draining or state is None or not self.started:
+        if self._draining or state is None or not self.started or self._loop is None:
             super().handle_exit(sig, frame)
             return
         self._draining = True
         log.info("signal %s: draining before shutdown", sig)
-        loop = asyncio.get_event_loop_policy().get_event_loop()
+        loop = self._loop
 
         def drain() -> None:
             state.start_drain().add_done_callback(lambda _: setattr(self, "should_exit", True))

@@ -51,7 +51,8 @@ class ServerSession:
 
     @property
     def speaking(self) -> bool:
-        return self.runtime.track.busy
+        """An utterance is queued or playing, or its last frames are still on their way."""
+        return self.runtime.track.busy or bool(self.connection and self.connection.playing)
 
     def info(self) -> dict[str, Any]:
         c = self.connection

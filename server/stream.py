@@ -140,6 +140,8 @@ class Connection:
         self._close_requested = asyncio.Event()
         self._close: tuple[StreamClose, str] | None = None
         self._pts = 0
+        self.playing: set[str] = set()
+        """Utterances whose ``started`` the client got and whose end it has not yet."""
 
     @property
     def frames_dropped(self) -> int:
@@ -199,6 +201,11 @@ class Connection:
     async def _close_with(self, close: StreamClose) -> None:
         with contextlib.suppress(Exception):
             async with asyncio.timeout(1.0):
+                if close.code in (CloseCode.NORMAL, CloseCode.RESTART):
+                    while len(self.queue):  # what was already streamed goes out first
+                        item = await self.queue.get()
+                        await (self.ws.send_text(item.data) if isinstance(item.data, str)
+                               else self.ws.send_bytes(item.data))
                 await self.ws.send_text(json.dumps(close.final_message()))
                 await self.ws.close(int(close.code), close.reason)
 
@@ -265,14 +272,16 @@ class Connection:
 
     def _event(self, event: Event) -> None:
         if event.kind == "started":
+            self.playing.add(event.utterance_id)
             self.session.touch()
             ttff = event.info.get("ttff_ms")
             if ttff is not None:
                 self.state.metrics.ttff.observe(ttff / 1e3)
+        else:
+            self.playing.discard(event.utterance_id)
+            self.session.touch()
         self._control({"type": event.kind, "utterance_id": event.utterance_id,
                        "pts": event.pts, **event.info})
-        if event.kind == "ended":
-            self.session.touch()
 
     async def _send(self) -> None:
         timeout = self.state.settings.send_timeout_s

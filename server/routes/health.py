@@ -30,7 +30,7 @@ async def readyz(state: State, verbose: bool = False) -> Any:
     avatars, manager = state.avatars, state.manager
     detail: dict[str, Any] = {}
     if verbose:
-        detail["avatars"] = {**{a: "ready" for a in avatars.loaded},
+        detail["avatar_states"] = {**{a: "ready" for a in avatars.loaded},
                              **{a: f"failed: {why}" for a, why in avatars.failed.items()}}
     if not avatars.done:
         code, message = "loading", "the avatar bundles are still loading"

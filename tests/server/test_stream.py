@@ -1,0 +1,348 @@
+"""The WebSocket protocol against a real uvicorn (production flags) and the websockets client.
+
+RELIABILITY.md C1/C5 in tier T1: the happy path's frame count, disconnects freeing the session
+within 1 s, a slow consumer, admission at the cap, tickets, Origin, oversized and malformed
+messages, faults, drain and shutdown. Every module server's log must end with no traceback and
+no ticket in it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import httpx
+import pytest
+import websockets
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from tests.server.conftest import connect, live_server, new_session, read_until, run
+
+SENTENCE = "Hello, I am your assistant. How can I help?"
+ISSUED: list[str] = []
+
+
+@pytest.fixture(scope="module")
+def server(bundles):
+    with live_server(bundles, max_sessions=2, faults=True, sessions_per_minute_per_key=10_000,
+                     allowed_origins=["https://app.example"]) as s:
+        yield s
+        assert s.logs.tracebacks() == []
+        log = s.logs.text()
+        assert ISSUED and not [t for t in ISSUED if t in log], "a ticket reached the log"
+
+
+def session(server) -> httpx.AsyncClient:
+    return httpx.AsyncClient(base_url=server.url, timeout=30)
+
+
+async def open_session(client: httpx.AsyncClient, **body) -> dict:
+    info = await new_session(client, **body)
+    ISSUED.append(info["ticket"])
+    return info
+
+
+async def wait_free(server, timeout_s: float = 3.0) -> float:
+    """Seconds until no session is left."""
+    t0 = time.perf_counter()
+    while server.state.manager.sessions:
+        assert time.perf_counter() - t0 < timeout_s, "the session was not freed"
+        await asyncio.sleep(0.01)
+    return time.perf_counter() - t0
+
+
+async def close_code(ws) -> tuple[int, list[dict]]:  # noqa: ANN001
+    """Read until the server closes; (close code, the text messages on the way)."""
+    texts = []
+    try:
+        async with asyncio.timeout(20):
+            while True:
+                m = await ws.recv()
+                if isinstance(m, str):
+                    texts.append(json.loads(m))
+    except ConnectionClosed as exc:
+        return (exc.rcvd.code if exc.rcvd else 1006), texts
+
+
+def test_happy_path_frames_equal_duration_then_ended(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c, style="happy")
+            async with connect(info) as ws:
+                assert ws.subprotocol == "avatar.v1"
+                assert ws.response.headers.get("Sec-WebSocket-Extensions") is None
+                ready = json.loads(await ws.recv())
+                assert ready["type"] == "ready" and ready["width"] == 128
+                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                     json={"text": SENTENCE})).json()
+                texts, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
+                mine = [h for h, _ in frames if h["kind"] == 1
+                        and h["utterance_id"] == said["utterance_id"]]
+                assert abs(len(mine) - round(said["duration_s"] * 25)) <= 1
+                pts = [h["pts"] for h, _ in frames if h["kind"] == 1]
+                assert pts == sorted(pts) and len(set(pts)) == len(pts)
+                kinds = [t["type"] for t in texts]
+                assert kinds.index("started") < kinds.index("ended")
+                started = next(t for t in texts if t["type"] == "started")
+                assert started["ttff_ms"] > 0
+                import numpy as np
+
+                _, payload = frames[-1]
+                rgba = np.frombuffer(payload, np.uint8).reshape(128, 128, 4)
+                assert rgba[0, 0, 3] < 32 and rgba[64, 64, 3] > 200  # the matte
+                # the same over the socket, with a request id
+                await ws.send(json.dumps({"type": "say", "request_id": "r9",
+                                          "visemes": [{"viseme": "aa", "start_s": 0,
+                                                       "end_s": 0.4}]}))
+                texts, frames = await read_until(ws, "queued")
+                queued = texts[-1]
+                assert queued["request_id"] == "r9" and queued["frames"] == 20
+                _, frames = await read_until(ws, "ended", utterance_id=queued["utterance_id"])
+                assert abs(sum(h["utterance_id"] == queued["utterance_id"]
+                               for h, _ in frames if h["kind"] == 1) - 20) <= 1
+                await ws.send('{"type": "ping", "request_id": "p"}')
+                texts, _ = await read_until(ws, "pong")
+                assert texts[-1]["request_id"] == "p"
+            await wait_free(server)
+        assert server.metric("frames_sent_total") > 0
+        assert server.metric("sessions_total", outcome="closed") >= 1
+
+    run(go())
+
+
+def test_tts_audio_arrives_with_the_frames(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c, tts=True)
+            async with connect(info) as ws:
+                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                     json={"text": "Good morning."})).json()
+                _, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
+                audio = [(h, p) for h, p in frames if h["kind"] == 2]
+                assert audio and all(h["utterance_id"] == said["utterance_id"] for h, _ in audio)
+                assert audio[0][0]["sample_rate_hz"] > 8000
+                samples = sum(len(p) // 2 for _, p in audio)
+                assert samples > 0.3 * audio[0][0]["sample_rate_hz"]
+            await wait_free(server)
+
+    run(go())
+
+
+@pytest.mark.parametrize("how", ["close", "abort"])
+def test_disconnect_frees_the_session_within_1s(server, how):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            ws = await connect(info)
+            await c.post(f"/v1/sessions/{info['session_id']}/say", json={"text": SENTENCE})
+            await read_until(ws, "started")
+            sent = server.metric("frames_sent_total")
+            if how == "close":
+                await ws.close()
+            else:
+                ws.transport.abort()
+            freed = await wait_free(server)
+            assert freed <= 1.0
+            await asyncio.sleep(0.2)
+            assert server.metric("frames_sent_total") - sent < 40  # nothing after the free
+            assert server.metric("active_sessions") == 0
+
+    run(go())
+
+
+def test_interrupt_stops_the_utterance(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            async with connect(info) as ws:
+                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                     json={"text": SENTENCE * 2})).json()
+                await read_until(ws, "started")
+                await ws.send(json.dumps({"type": "interrupt"}))
+                texts, frames = await read_until(ws, "interrupted")
+                assert texts[-1]["utterance_id"] == said["utterance_id"]
+                _, after = await read_until(ws, "stats")
+                assert not [h for h, _ in after if h["utterance_id"] == said["utterance_id"]]
+                await ws.send(json.dumps({"type": "interrupt", "utterance_id": "nope"}))
+                texts, _ = await read_until(ws, "error")
+                assert texts[-1]["code"] == "not_found"  # and the stream stays open
+                await ws.send('{"type": "say", "text": ""}')
+                texts, _ = await read_until(ws, "error")
+                assert texts[-1]["code"] == "invalid_request"
+                await ws.send('{"type": "ping"}')
+                await read_until(ws, "pong")
+            await wait_free(server)
+
+    run(go())
+
+
+def test_slow_consumer_is_dropped_or_closed_and_others_keep_going(server):
+    async def go():
+        async with session(server) as c:
+            slow_info, fast_info = await open_session(c), await open_session(c)
+            slow = await connect(slow_info, max_queue=1)
+            async with connect(fast_info) as fast:
+                for info in (slow_info, fast_info):
+                    await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                 json={"text": SENTENCE * 3})
+                # the fast client reads everything for 5 s; the slow one reads nothing
+                counts, t0 = 0, time.perf_counter()
+                while time.perf_counter() - t0 < 5:
+                    m = await fast.recv()
+                    counts += isinstance(m, bytes)
+                assert counts >= 100  # 25 fps for 5 s, minus start-up
+                code, texts = await close_code(slow)
+                assert code == 1013 or server.metric("frames_dropped_total") > 0
+                if code == 1013:
+                    assert texts[-1]["type"] == "error" and texts[-1]["code"] == "slow_consumer"
+                m = await fast.recv()  # still streaming
+                assert m
+            await wait_free(server)
+
+    run(go())
+
+
+def test_admission_at_the_cap(server):
+    async def go():
+        async with session(server) as c:
+            responses = await asyncio.gather(*(c.post("/v1/sessions", json={})
+                                               for _ in range(6)))
+            ok = [r for r in responses if r.status_code == 201]
+            refused = [r for r in responses if r.status_code != 201]
+            assert len(ok) == 2
+            assert all(r.status_code == 503 and r.json()["error"]["code"] == "at_capacity"
+                       and r.headers["Retry-After"] for r in refused)
+            ISSUED.extend(r.json()["ticket"] for r in ok)
+            for r in ok:
+                await c.delete(f"/v1/sessions/{r.json()['session_id']}")
+
+    run(go())
+
+
+def test_tickets_and_origin_are_checked_before_accept(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            other = await open_session(c)
+            for ticket, status in (("", 401), ("forged", 401), (other["ticket"], 401)):
+                with pytest.raises(InvalidStatus) as exc:
+                    await connect(info, ticket=ticket)
+                assert exc.value.response.status_code == status
+                assert json.loads(exc.value.response.body)["error"]["code"] == "unauthorized"
+            other_ws = f"{server.url.replace('http', 'ws')}/v1/sessions/{info['session_id']}" \
+                       "/stream"
+            for origin in ("https://evil.example", "null", "https://app.example.evil.net",
+                           "http://app.example"):
+                with pytest.raises(InvalidStatus) as exc:
+                    await websockets.connect(other_ws, origin=origin,
+                                             subprotocols=[f"avatar.ticket.{info['ticket']}"])
+                assert exc.value.response.status_code == 403
+            # the ticket still works: refusals before accept consumed nothing but the forged
+            async with websockets.connect(other_ws + f"?ticket={info['ticket']}",
+                                          origin="https://app.example", max_size=2**20) as ws:
+                assert json.loads(await ws.recv())["type"] == "ready"
+                with pytest.raises(InvalidStatus) as exc:  # single use
+                    await connect(info)
+                assert exc.value.response.status_code == 401
+            await c.delete(f"/v1/sessions/{other['session_id']}")
+            await wait_free(server)
+
+    run(go())
+
+
+@pytest.mark.parametrize(("message", "code", "error"), [
+    ("x" * 65537, 1009, None),
+    ("{not json", 1008, "malformed_json"),
+    ('{"type": "dance"}', 1008, "unknown_type"),
+    (b"\x00\x01", 1008, "binary_not_accepted"),
+])
+def test_bad_client_messages_close_the_stream(server, message, code, error):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            async with connect(info) as ws:
+                await ws.send(message)
+                got, texts = await close_code(ws)
+            assert got == code
+            if error is not None:
+                assert texts[-1] == {**texts[-1], "type": "error", "code": error,
+                                     "close_code": code}
+            await wait_free(server)
+            assert (await c.get("/livez")).status_code == 200
+
+    run(go())
+
+
+def test_message_flood_closes_1008(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            async with connect(info) as ws:
+                for _ in range(200):
+                    await ws.send('{"type": "ping"}')
+                got, texts = await close_code(ws)
+            assert got == 1008 and texts[-1]["code"] == "message_flood"
+            await wait_free(server)
+
+    run(go())
+
+
+def test_delete_closes_1000_and_a_pipeline_fault_closes_1011(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            async with connect(info) as ws:
+                await read_until(ws, "ready")
+                assert (await c.delete(f"/v1/sessions/{info['session_id']}")).status_code == 204
+                got, texts = await close_code(ws)
+            assert got == 1000 and texts[-1]["type"] == "closed"
+            victim, bystander = await open_session(c), await open_session(c)
+            async with connect(victim) as a, connect(bystander) as b:
+                await read_until(a, "stats")
+                await c.post("/debug/faults", json={"fault": "inference_error"})
+                codes = []
+                for ws in (a, b):
+                    try:
+                        async with asyncio.timeout(3):
+                            got, texts = await close_code(ws)
+                        codes.append(got)
+                    except TimeoutError:
+                        codes.append(None)  # still open: unaffected
+                assert sorted(codes, key=str).count(1011) == 1 and None in codes
+            await wait_free(server)
+            assert (await c.get("/readyz")).status_code == 200
+
+    run(go())
+
+
+def test_drain_finishes_utterances_then_closes_1012(bundles):
+    with live_server(bundles, drain_timeout_s=10) as server:
+        async def go():
+            async with httpx.AsyncClient(base_url=server.url) as c:
+                info = await new_session(c)
+                async with connect(info) as ws:
+                    said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                         json={"text": SENTENCE})).json()
+                    await read_until(ws, "started")
+                    t0 = time.perf_counter()
+                    server.server.handle_exit(15, None)  # SIGTERM: drain first
+                    while (await c.get("/readyz")).status_code == 200:
+                        await asyncio.sleep(0.02)
+                    assert time.perf_counter() - t0 < 1.0
+                    refused = await c.post("/v1/sessions", json={})
+                    assert refused.status_code == 503
+                    assert refused.json()["error"]["code"] == "draining"
+                    texts, frames = await read_until(ws, "ended",
+                                                     utterance_id=said["utterance_id"])
+                    n = sum(h["utterance_id"] == said["utterance_id"] for h, _ in frames
+                            if h["kind"] == 1)
+                    assert abs(n - said["frames"]) <= 1  # it played to its end
+                    got, texts = await close_code(ws)
+                assert got == 1012
+                assert texts[-1]["code"] == "server_draining" and texts[-1]["retry_after_s"]
+
+        run(go())
+        server._thread.join(15)
+        assert not server._thread.is_alive(), "the server did not exit after the drain"
+        assert server.logs.tracebacks() == []

@@ -1,0 +1,165 @@
+"""Server pieces without a server: settings, tickets, Origin, rate limits, the wire format."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from server.auth import RateWindow, Tickets, TokenBucket, origin_allowed, ticket_from
+from server.errors import RateLimited, Unauthorized
+from server.protocol import (
+    HEADER,
+    CloseCode,
+    Interrupt,
+    Say,
+    StreamClose,
+    pack_audio,
+    pack_video,
+    parse_client,
+    unpack,
+)
+from server.settings import Settings, uvicorn_options
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_settings_from_environment_and_cross_checks(monkeypatch, tmp_path):
+    monkeypatch.setenv("AVATAR_MAX_SESSIONS", "5")
+    monkeypatch.setenv("AVATAR_API_KEYS", '["k1"]')
+    monkeypatch.setenv("AVATAR_HOST", "0.0.0.0")
+    s = Settings(bundles=tmp_path)
+    assert s.max_sessions == 5 and s.key_values() == ["k1"] and "k1" not in repr(s)
+    monkeypatch.delenv("AVATAR_API_KEYS")
+    with pytest.raises(ValidationError, match="without API keys"):
+        Settings(bundles=tmp_path)
+    monkeypatch.delenv("AVATAR_HOST")
+    with pytest.raises(ValidationError, match="refused with AVATAR_ENV=production"):
+        Settings(bundles=tmp_path, faults=True, env="production")
+    for bad in ("*", "https://app.example/", "app.example"):
+        with pytest.raises(ValidationError, match="allowed origin"):
+            Settings(bundles=tmp_path, allowed_origins=[bad])
+    assert Settings(bundles=tmp_path, host="::1").host == "::1"  # loopback v6 is fine open
+
+
+def test_uvicorn_runs_with_the_production_flags(tmp_path):
+    opts = uvicorn_options(Settings(bundles=tmp_path))
+    assert opts["ws"] == "websockets-sansio" and opts["ws_max_size"] == 65536
+    assert opts["ws_per_message_deflate"] is False and opts["server_header"] is False
+    assert opts["ws_ping_interval"] == 5 and opts["ws_ping_timeout"] == 10
+    assert opts["timeout_graceful_shutdown"] == 20 and opts["access_log"] is False
+
+
+def test_tickets_are_single_use_short_lived_and_bound_to_a_session():
+    clock = Clock()
+    tickets = Tickets(ttl_s=30, clock=clock)
+    t = tickets.issue("s1")
+    with pytest.raises(Unauthorized, match="another session"):
+        tickets.redeem(t, "s2")
+    t = tickets.issue("s1")
+    tickets.redeem(t, "s1")
+    with pytest.raises(Unauthorized, match="unknown, used or expired"):
+        tickets.redeem(t, "s1")  # replayed
+    t = tickets.issue("s1")
+    clock.t += 31
+    with pytest.raises(Unauthorized):
+        tickets.redeem(t, "s1")
+    with pytest.raises(Unauthorized, match="needs a ticket"):
+        tickets.redeem(None, "s1")
+    t = tickets.issue("s1")
+    tickets.revoke("s1")
+    with pytest.raises(Unauthorized):
+        tickets.redeem(t, "s1")
+    assert ticket_from(["avatar.v1", "avatar.ticket.abc"], "q") == "abc"
+    assert ticket_from(["avatar.v1"], "q") == "q"
+
+
+@pytest.mark.parametrize(("origin", "ok"), [
+    (None, True),
+    ("https://app.example", True),
+    ("http://127.0.0.1:8000", True),
+    ("http://localhost:8000", True),
+    ("http://127.0.0.1:9999", False),
+    ("https://evil.example", False),
+    ("null", False),
+    ("https://app.example.evil.net", False),
+    ("https://evilapp.example", False),
+    ("http://app.example", False),  # scheme mismatch
+    ("http://evil.example:8000", False),  # DNS rebinding to loopback: not a loopback name
+])
+def test_origin_allow_list(tmp_path, origin, ok):
+    s = Settings(bundles=tmp_path, allowed_origins=["https://app.example"])
+    assert origin_allowed(origin, s, 8000) is ok
+
+
+def test_rate_window_and_token_bucket_reset_with_time():
+    clock = Clock()
+    window = RateWindow(limit=10, window_s=60, clock=clock)
+    for _ in range(10):
+        window.hit("k")
+    with pytest.raises(RateLimited) as info:
+        window.hit("k")
+    assert 0 < info.value.retry_after_s <= 60
+    window.hit("other")
+    clock.t += 61
+    window.hit("k")
+    bucket = TokenBucket(rate=20, burst=40, clock=clock)
+    assert sum(bucket.take() for _ in range(1000)) == 40
+    clock.t += 1.0
+    assert sum(bucket.take() for _ in range(1000)) == 20
+
+
+def test_binary_messages_round_trip():
+    rgba = np.random.default_rng(0).integers(0, 256, (4, 6, 4), np.uint8)
+    head, payload = unpack(pack_video(77, "abc123def456", rgba, repeated=True))
+    assert head == {"kind": 1, "format": 1, "flags": 1, "pts": 77,
+                    "utterance_id": "abc123def456", "width": 6, "height": 4,
+                    "sample_rate_hz": 0}
+    assert np.array_equal(np.frombuffer(payload, np.uint8).reshape(4, 6, 4), rgba)
+    pcm = np.arange(-5, 5, dtype=np.int16)
+    head, payload = unpack(pack_audio(3, "u1", pcm, 22050))
+    assert head["kind"] == 2 and head["sample_rate_hz"] == 22050 and head["width"] == 0
+    assert np.array_equal(np.frombuffer(payload, "<i2"), pcm)
+    assert unpack(pack_video(0, None, rgba, repeated=False))[0]["utterance_id"] is None
+    assert HEADER.size == 36
+    with pytest.raises(ValueError):
+        unpack(b"AVTR" + b"\0" * 40)
+
+
+def test_client_messages_parse_or_close_1008():
+    say = parse_client(json.dumps({"type": "say", "text": "Hi", "style": "happy",
+                                   "request_id": "r1"}))
+    assert isinstance(say, Say) and say.utterance.text == "Hi" and say.request_id == "r1"
+    assert isinstance(parse_client('{"type": "interrupt"}'), Interrupt)
+    for text, code in (("{oops", "malformed_json"), ("[1, 2]", "malformed_message"),
+                       ('{"type": 3}', "malformed_message"), ('{"type": "dance"}',
+                                                              "unknown_type"),
+                       ("[" * 100_000, "malformed_json")):
+        with pytest.raises(StreamClose) as info:
+            parse_client(text)
+        assert info.value.code == CloseCode.POLICY and info.value.error_code == code
+        assert len(info.value.reason.encode()) <= 123
+    for text in ('{"type": "say"}', '{"type": "say", "text": "a", "phonemes": []}',
+                 '{"type": "interrupt", "extra": 1}', '{"type": "set_style", "style": "x", '
+                 '"oops": 1}'):
+        with pytest.raises(ValueError):
+            parse_client(text)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=200) | st.binary(max_size=200).map(lambda b: b.decode("latin-1")))
+def test_any_text_message_is_a_message_or_a_documented_error(text):
+    try:
+        parse_client(text)
+    except (StreamClose, ValueError):
+        pass
