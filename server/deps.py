@@ -50,8 +50,8 @@ _DESCRIPTIONS = {400: "Bad request", 401: "Missing or wrong API key", 404: "Not 
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI ``responses`` for the error statuses a route can answer (plus 413 and 422)."""
-    wanted = sorted({*codes, 413, 422})
+    """OpenAPI ``responses`` for the error statuses a route can answer (plus 400, 413, 422)."""
+    wanted = sorted({*codes, 400, 413, 422})
     return {code: {"model": ErrorResponse, "description": _DESCRIPTIONS[code]}
             for code in wanted}
 

@@ -40,8 +40,12 @@ TRAIL_S = 0.2
 """Silence after the speech, for the same reason at its end."""
 INPUT_FIELDS = ("text", "phonemes", "visemes", "polly_marks", "azure_visemes", "textgrid")
 
-Vector = Annotated[list[float], Field(min_length=128, max_length=128)]
-Point = tuple[float, float]
+STYLE_LIMIT = 100.0
+"""Largest magnitude of one ``z_style`` or style-point component: styles live near the prior
+(components of a few units); this keeps absurd values (1e300 overflows float32) at the boundary."""
+Component = Annotated[float, Field(ge=-STYLE_LIMIT, le=STYLE_LIMIT)]
+Vector = Annotated[list[Component], Field(min_length=128, max_length=128)]
+Point = tuple[Component, Component]
 
 
 class StyleValue(BaseModel):

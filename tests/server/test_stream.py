@@ -327,7 +327,7 @@ def test_drain_finishes_utterances_then_closes_1012(bundles):
                     await read_until(ws, "started")
                     t0 = time.perf_counter()
                     server.server.handle_exit(15, None)  # SIGTERM: drain first
-                    while (await c.get("/readyz")).status_code == 200:
+                    while (await c.get("/readyz")).status_code == 200:  # noqa: ASYNC110
                         await asyncio.sleep(0.02)
                     assert time.perf_counter() - t0 < 1.0
                     refused = await c.post("/v1/sessions", json={})
