@@ -1,4 +1,4 @@
-# The two commands on a fresh machine: `make test` (and, with the server issue, `make serve`).
+# The two commands on a fresh machine: `make test` and `make serve`.
 # `make install` is idempotent: system packages only when missing, pip only when pyproject changes.
 PYTHON ?= python3
 VENV   := .venv
@@ -8,7 +8,11 @@ EXTRAS ?= train,export,dev
 comma  := ,
 STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: install system-packages test lint head render-head bench-raster face bench-face animation \
+# `make serve`: set everything up, then serve avatars/ (the default avatar) on HOST:PORT.
+HOST ?= 127.0.0.1
+PORT ?= 8000
+
+.PHONY: install system-packages test lint serve bench-server head render-head bench-raster face bench-face animation \
 	bench-animation renderer bench-renderer avatar bench clean
 
 install: system-packages $(STAMP)
@@ -26,6 +30,14 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(BIN)/python -m pytest
+
+serve: install
+	@echo "serving avatars/ on http://$(HOST):$(PORT): API docs at http://$(HOST):$(PORT)/docs, protocol in docs/protocol.md"
+	$(BIN)/avatar serve --host $(HOST) --port $(PORT)
+
+# The server under 1, 2 and 4 concurrent sessions (docs/server.md, ~2 min).
+bench-server: install
+	cd benchmarks && ../$(BIN)/python bench_server.py
 
 lint: install
 	$(BIN)/ruff check .

@@ -20,7 +20,7 @@ import numpy as np
 
 from avatar_runtime.errors import AvatarError
 from avatar_runtime.session import Engine
-from server.errors import NotFound
+from server.errors import NotFound, Unavailable
 from server.metrics import Metrics
 from server.settings import Settings
 
@@ -127,6 +127,11 @@ class Avatars:
         self.done = True
 
     def get(self, avatar_id: str) -> Avatar:
+        """The avatar; 503 while none is loaded (still loading, or every bundle failed)."""
+        if not self.loaded:
+            raise Unavailable("no avatar is loaded: " + ("; ".join(
+                f"{a}: {why}" for a, why in self.failed.items()) if self.done else "loading")[:400],
+                code="bundle_invalid" if self.done else "loading", retry_after_s=5)
         avatar = self.loaded.get(avatar_id)
         if avatar is None:
             known = ", ".join(sorted(self.loaded)) or "none"

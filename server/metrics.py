@@ -12,7 +12,7 @@ dashboards, the HPA (ops) and the reliability tests read::
     stage_seconds{stage}            histogram compute per frame, by stage (decode/raster/refine)
     ws_close_total{code}            counter   WebSocket closes by code (server's or client's)
     session_free_seconds            histogram disconnect -> the session's resources freed
-    event_loop_lag_seconds          gauge     how late the loop's 0.25 s ticker last woke
+    event_loop_lag_seconds          gauge     worst lateness of the loop's 0.25 s ticker, last 10 s
     bundle_load_failures_total      counter
     http_requests_total{status}     counter
 """

@@ -15,6 +15,7 @@ import contextlib
 import logging
 import time
 import uuid
+from collections import deque
 from typing import TYPE_CHECKING, Any
 
 from avatar_runtime.session import AvatarSession
@@ -31,6 +32,8 @@ if TYPE_CHECKING:
 log = logging.getLogger("server")
 RETRY_AFTER_S = 5.0
 SWEEP_S = 0.25
+LAG_WINDOW = 40
+"""Sweeps over which ``event_loop_lag_seconds`` is the worst lateness (10 s)."""
 
 
 class ServerSession:
@@ -138,10 +141,12 @@ class SessionManager:
     async def _sweep(self) -> None:
         """Expire sessions nobody connected to; close idle ones; measure loop lag."""
         loop = asyncio.get_running_loop()
+        lags: deque[float] = deque(maxlen=LAG_WINDOW)
         while True:
             due = loop.time() + SWEEP_S
             await asyncio.sleep(SWEEP_S)
-            self.metrics.loop_lag.set(max(0.0, loop.time() - due))
+            lags.append(max(0.0, loop.time() - due))
+            self.metrics.loop_lag.set(max(lags))
             now = time.monotonic()
             for s in list(self.sessions.values()):
                 if s.connection is None and now > s.connect_by:

@@ -10,9 +10,10 @@ command needs it. ``uvicorn_options(settings)`` is the one place the production 
 from __future__ import annotations
 
 import ipaddress
+import json
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args, get_origin
 
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -42,22 +43,27 @@ class Settings(BaseSettings):
     """What an operator sets (docs/server.md has the table; every field is ``AVATAR_<FIELD>``)."""
 
     model_config = SettingsConfigDict(env_prefix="AVATAR_", env_nested_delimiter="__",
-                                      env_file=".env", env_ignore_empty=True, extra="ignore")
+                                      env_file=".env", env_ignore_empty=True, extra="ignore",
+                                      use_attribute_docstrings=True)
 
     env: Literal["development", "production"] = "development"
     """``production`` refuses debug fault hooks (``faults``)."""
     host: str = "127.0.0.1"
+    """Interface to listen on; anything but loopback needs ``api_keys``."""
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    """TCP port (0: any free port)."""
     bundles: Path = Field(default_factory=default_bundles)
     """A directory of avatar bundles: each sub-directory with a manifest.json is one avatar, its
     directory name the avatar id."""
     profile: Literal["cpu", "paper"] = "cpu"
+    """Runtime profile: ``cpu`` (onnxruntime CPU) or ``paper`` (CUDA, onnxruntime-gpu)."""
     allow_cpu_fallback: bool = False
     """Let the ``paper`` profile run on the CPU when CUDA is missing (slow; for trying it out)."""
     max_sessions: Annotated[int, Field(ge=1, le=1024)] = 2
     """Sessions at once across all keys. Each streams 25 fps whether it speaks or idles; on two
     cores one 256 px stream stays real time and two share the cores (docs/server.md)."""
     max_sessions_per_key: Annotated[int, Field(ge=1, le=1024)] = 2
+    """Sessions one API key may hold at once (429 beyond)."""
     sessions_per_minute_per_key: Annotated[int, Field(ge=1, le=100_000)] = 10
     """Session creations a key may make in any 60 s."""
     api_keys: list[SecretStr] = []
@@ -90,8 +96,11 @@ class Settings(BaseSettings):
     """Sustained client messages per second per connection (bursts of twice that); a flood
     closes 1008."""
     ws_ping_interval_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+    """The server pings every connection this often."""
     ws_ping_timeout_s: Annotated[float, Field(gt=0, le=600)] = 10.0
+    """A connection that has not answered a ping for this long is closed (1011)."""
     graceful_shutdown_s: Annotated[float, Field(ge=0, le=3600)] = 20.0
+    """After the drain, how long uvicorn waits for connections before it exits anyway."""
     forwarded_allow_ips: str = "127.0.0.1"
     """Proxies whose X-Forwarded-* headers are trusted."""
     access_log: bool = False
@@ -125,6 +134,24 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """Settings from the environment, built once (for commands, not for tests)."""
     return Settings()
+
+
+def settings_reference() -> str:
+    """The Markdown table of every setting (docs/server.md embeds it; a test keeps it current)."""
+    rows = ["| variable | type | default | what |", "|---|---|---|---|"]
+    for name, info in Settings.model_fields.items():
+        if info.default_factory is not None:
+            default = "`avatars/`" if name == "bundles" else "(computed)"
+        else:
+            default = f"`{json.dumps(info.default)}`" if info.default is not None else "none"
+        if get_origin(info.annotation) is Literal:
+            kind = " or ".join(f"`{a}`" for a in get_args(info.annotation))
+        else:
+            kind = getattr(info.annotation, "__name__", None) or str(info.annotation)
+            kind = {"list": "JSON list"}.get(kind, kind).replace("|", "or")
+        doc = " ".join((info.description or "").split()).replace("|", "\\|")
+        rows.append(f"| `AVATAR_{name.upper()}` | {kind} | {default} | {doc} |")
+    return "\n".join(rows) + "\n"
 
 
 def uvicorn_options(settings: Settings) -> dict[str, Any]:

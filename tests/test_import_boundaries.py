@@ -61,8 +61,12 @@ def test_runtime_loads_neither_torch_nor_fastapi() -> None:
 
 
 def test_server_loads_no_torch() -> None:
-    mods = _loaded_after("import server, avatar_runtime")
-    assert "server" in mods and "torch" not in mods
+    mods = _loaded_after(
+        "import server.run, server.cli, server.routes.stream; from server.app import create_app; "
+        "from server.settings import Settings; create_app(Settings()).openapi()"
+    )
+    assert "server.routes.sessions" in mods and "fastapi" in mods  # the app was built
+    assert "torch" not in mods and "onnx" not in mods and "training" not in mods
 
 
 def _imports(path: Path) -> set[str]:

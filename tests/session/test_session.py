@@ -178,14 +178,34 @@ def test_a_reader_that_never_reads_stops_the_session(engine) -> None:
     async def run():
         async with AvatarSession(engine, realtime=False, seed=0, max_video_queue=10**6) as s:
             s.max_backlog = 40  # frames pile up, as with a reader that went away
+            reader = s.frames()
+            await reader.__anext__()  # it read once, then stopped reading
             await s.say(TEXT)
             await asyncio.wait_for(s._task, 60)  # the producer stops on the overflow
             assert s.error is not None
             with pytest.raises(AvatarError, match="stopped after an error"):
                 await s.say(TEXT)
             with pytest.raises(AvatarError, match="behind"):
-                async for _ in s.frames():
+                async for _ in reader:
                     pass
+
+    asyncio.run(run())
+
+
+def test_an_utterance_said_before_the_reader_waits_for_it(engine) -> None:
+    """The clock starts with the reader: nothing is rendered, dropped or queued before it."""
+    async def run():
+        async with AvatarSession(engine, seed=0) as s:
+            uid = await s.say(TEXT)
+            await asyncio.sleep(0.3)
+            assert s._task is None and s.clock_start is None
+            frames = []
+            async for item in s.frames():
+                if isinstance(item, VideoFrame):
+                    frames.append(item)
+                    if len(frames) == 3:
+                        break
+            assert frames[0].pts == 0 and frames[0].utterance_id == uid and s.dropped == 0
 
     asyncio.run(run())
 
