@@ -53,9 +53,11 @@ def pct(values: list[float], q: float) -> float:
 
 async def baseline(bundle: Path, rounds: int) -> dict:
     """The runtime alone: one paced session in this process."""
+    from avatar_runtime.bundle.manifest import Manifest
     from avatar_runtime.session import AvatarSession, Engine, VideoFrame
 
-    with Engine(bundle) as engine:
+    size = Manifest.load_json((bundle / "manifest.json").read_bytes()).output_size[0]
+    with Engine(bundle, size=size) as engine:
         async with AvatarSession(engine, seed=0) as session:
             ttff, gaps, late, frames = [], [], 0, 0
             reader = session.frames()
@@ -167,7 +169,12 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3, help="sentences per session per N")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = ap.parse_args()
-    bundle = args.bundles / "default" if (args.bundles / "default").is_dir() else args.bundles
+    from server.avatars import bundle_dirs
+
+    dirs = bundle_dirs(args.bundles)
+    if not dirs:
+        raise SystemExit(f"no bundle in {args.bundles}")
+    bundle = next((d for d in dirs if d.name == "default"), dirs[0])
     print(machine_line())
     rows = [asyncio.run(baseline(bundle, args.rounds))]
     port = free_port()

@@ -59,9 +59,10 @@ class Settings(BaseSettings):
     """Runtime profile: ``cpu`` (onnxruntime CPU) or ``paper`` (CUDA, onnxruntime-gpu)."""
     allow_cpu_fallback: bool = False
     """Let the ``paper`` profile run on the CPU when CUDA is missing (slow; for trying it out)."""
-    max_sessions: Annotated[int, Field(ge=1, le=1024)] = 2
-    """Sessions at once across all keys. Each streams 25 fps whether it speaks or idles; on two
-    cores one 256 px stream stays real time and two share the cores (docs/server.md)."""
+    max_sessions: Annotated[int, Field(ge=1, le=1024)] = 1
+    """Sessions at once across all keys. Each renders 25 fps whether it speaks or idles; on two
+    cores one 256 px cpu-profile stream stays real time and a second makes both run late
+    (``make bench-server``, docs/server.md), so the default is one: raise it with the cores."""
     max_sessions_per_key: Annotated[int, Field(ge=1, le=1024)] = 2
     """Sessions one API key may hold at once (429 beyond)."""
     sessions_per_minute_per_key: Annotated[int, Field(ge=1, le=100_000)] = 10

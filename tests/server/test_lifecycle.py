@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_idle_timeout_and_unconnected_sessions_end(bundles):
-    with live_server(bundles, idle_timeout_s=0.6, ticket_ttl_s=0.4) as server:
+    with live_server(bundles, idle_timeout_s=0.6, ticket_ttl_s=0.4, max_sessions=2) as server:
         async def go():
             async with httpx.AsyncClient(base_url=server.url) as c:
                 lonely = await new_session(c)
