@@ -9,8 +9,9 @@
   sent as the WebSocket subprotocol ``avatar.ticket.<ticket>`` (never echoed back: the server
   selects ``avatar.v1``) or as ``?ticket=``; the access log is off, and our own logs never write
   a ticket or a key.
-* **Origin**: a browser's handshake must come from an allowed origin (the configured list plus
-  the server's own loopback origins); a client without an Origin header is not a browser and
+* **Origin**: a browser's handshake must come from an allowed origin: the configured list, or
+  the server's own origin (the page it serves; on an open server only under a loopback name,
+  which keeps DNS-rebinding pages out). A client without an Origin header is not a browser and
   needs only its ticket, which no page can take from another.
 """
 
@@ -121,20 +122,25 @@ def ticket_from(subprotocols: list[str], query_ticket: str | None) -> str | None
     return query_ticket
 
 
-def origin_allowed(origin: str | None, settings: Settings, port: int | None) -> bool:
-    """Whether a handshake with this Origin header may proceed (module docstring)."""
-    if origin is None:
-        return True
-    if origin in settings.allowed_origins:
+def origin_allowed(origin: str | None, settings: Settings, *, host: str | None,
+                   secure: bool) -> bool:
+    """Whether a handshake with this Origin header may proceed (module docstring).
+
+    Args:
+        origin: the Origin header (None: not a browser).
+        host: the Host header the client addressed the server by.
+        secure: the connection is ``wss`` (so a same-origin page is ``https``).
+    """
+    if origin is None or origin in settings.allowed_origins:
         return True
     parts = urlsplit(origin)
-    if parts.scheme not in ("http", "https") or not parts.hostname:
+    if parts.scheme != ("https" if secure else "http") or not parts.hostname or not host:
         return False
-    # the server's own pages on loopback: same host name class, same port
-    if not is_loopback(parts.hostname) or not is_loopback(settings.host):
+    if parts.netloc.lower() != host.lower():
         return False
-    origin_port = parts.port or (443 if parts.scheme == "https" else 80)
-    return port is not None and origin_port == port
+    # same origin as the server: fine behind API keys; an open server only on a loopback
+    # name, so a DNS-rebinding page (evil.example resolving to 127.0.0.1) is refused
+    return bool(settings.api_keys) or is_loopback(parts.hostname)
 
 
 class RateWindow:

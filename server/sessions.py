@@ -54,8 +54,10 @@ class ServerSession:
 
     @property
     def speaking(self) -> bool:
-        """An utterance is queued or playing, or its last frames are still on their way."""
-        return self.runtime.track.busy or bool(self.connection and self.connection.playing)
+        """Connected, with an utterance queued or playing or its last frames on their way (said
+        before the stream connects, an utterance waits: that is not speaking)."""
+        c = self.connection
+        return c is not None and (self.runtime.track.busy or bool(c.playing))
 
     def info(self) -> dict[str, Any]:
         c = self.connection

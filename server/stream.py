@@ -156,17 +156,21 @@ class Connection:
     def _control(self, message: dict) -> None:
         self.queue.put(Outbound(json.dumps(message), self._pts))
 
-    async def run(self) -> None:
-        """Stream until the connection ends; always frees the session."""
+    async def run(self, subprotocol: str | None) -> None:
+        """Accept, then stream until the connection ends; always frees the session."""
         close: StreamClose | None = None
         outcome, client_code = "error", None
         try:
+            await self.ws.accept(subprotocol=subprotocol)
             self._control(self._ready_message())
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._receive())
                 tg.create_task(self._pump())
                 tg.create_task(self._send())
                 tg.create_task(self._watch())
+        except* (WebSocketDisconnect, OSError) as group:  # gone before or during accept
+            client_code = getattr(group.exceptions[0], "code", 1006)
+            outcome = "disconnected"
         except* ClientGone as group:
             client_code = group.exceptions[0].code  # type: ignore[attr-defined]
             outcome = "closed" if client_code in (1000, 1001) else "disconnected"

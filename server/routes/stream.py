@@ -24,8 +24,8 @@ log = logging.getLogger("server")
 async def stream(ws: WebSocket, session_id: str) -> None:
     state = ws.app.state.server
     try:
-        port = (ws.scope.get("server") or (None, None))[1]
-        if not origin_allowed(ws.headers.get("origin"), state.settings, port):
+        if not origin_allowed(ws.headers.get("origin"), state.settings,
+                              host=ws.headers.get("host"), secure=ws.url.scheme == "wss"):
             raise Forbidden("this Origin may not open the stream (AVATAR_ALLOWED_ORIGINS)",
                             code="origin_not_allowed")
         offered = list(ws.scope.get("subprotocols") or [])
@@ -42,8 +42,7 @@ async def stream(ws: WebSocket, session_id: str) -> None:
     connection = Connection(ws, session, state)
     session.connection = connection
     session.touch()
-    await ws.accept(subprotocol=PROTOCOL if PROTOCOL in offered else None)
-    await connection.run()
+    await connection.run(subprotocol=PROTOCOL if PROTOCOL in offered else None)
 
 
 async def _deny(ws: WebSocket, exc: ApiError) -> None:

@@ -84,22 +84,30 @@ def test_tickets_are_single_use_short_lived_and_bound_to_a_session():
     assert ticket_from(["avatar.v1"], "q") == "q"
 
 
-@pytest.mark.parametrize(("origin", "ok"), [
-    (None, True),
-    ("https://app.example", True),
-    ("http://127.0.0.1:8000", True),
-    ("http://localhost:8000", True),
-    ("http://127.0.0.1:9999", False),
-    ("https://evil.example", False),
-    ("null", False),
-    ("https://app.example.evil.net", False),
-    ("https://evilapp.example", False),
-    ("http://app.example", False),  # scheme mismatch
-    ("http://evil.example:8000", False),  # DNS rebinding to loopback: not a loopback name
+@pytest.mark.parametrize(("origin", "host", "ok"), [
+    (None, "127.0.0.1:8000", True),
+    ("https://app.example", "avatar.internal", True),
+    ("http://127.0.0.1:8000", "127.0.0.1:8000", True),  # the server's own page
+    ("http://localhost:8000", "localhost:8000", True),
+    ("http://127.0.0.1:9999", "127.0.0.1:8000", False),
+    ("https://evil.example", "127.0.0.1:8000", False),
+    ("null", "127.0.0.1:8000", False),
+    ("https://app.example.evil.net", "127.0.0.1:8000", False),
+    ("https://evilapp.example", "127.0.0.1:8000", False),
+    ("http://app.example", "127.0.0.1:8000", False),  # scheme mismatch of an allowed origin
+    ("https://127.0.0.1:8000", "127.0.0.1:8000", False),  # scheme mismatch with the socket
+    ("http://evil.example:8000", "evil.example:8000", False),  # DNS rebinding, open server
 ])
-def test_origin_allow_list(tmp_path, origin, ok):
+def test_origin_allow_list(tmp_path, origin, host, ok):
     s = Settings(bundles=tmp_path, allowed_origins=["https://app.example"])
-    assert origin_allowed(origin, s, 8000) is ok
+    assert origin_allowed(origin, s, host=host, secure=False) is ok
+
+
+def test_same_origin_behind_api_keys(tmp_path):
+    s = Settings(bundles=tmp_path, api_keys=["k"], host="0.0.0.0")
+    assert origin_allowed("https://avatar.example", s, host="avatar.example", secure=True)
+    assert not origin_allowed("https://other.example", s, host="avatar.example", secure=True)
+    assert not origin_allowed("http://avatar.example", s, host="avatar.example", secure=True)
 
 
 def test_rate_window_and_token_bucket_reset_with_time():
