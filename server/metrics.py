@@ -65,6 +65,10 @@ class Metrics:
         self._process = _ProcessCollector()
         r.register(self._process)
 
+    def watch_loop(self, loop) -> None:  # noqa: ANN001
+        """Count ``loop``'s tasks in ``asyncio_tasks`` (set by the app's lifespan)."""
+        self._process.loop = loop
+
     def observe_stage(self, stage: str, ms: float, frames: int) -> None:
         """``StageTimes`` listener: one batch of ``frames`` took ``ms`` in ``stage``."""
         if frames > 0:
@@ -76,6 +80,8 @@ class Metrics:
 
 class _ProcessCollector:
     """RSS, open fds, asyncio tasks and threads of this process, read at scrape time."""
+
+    loop = None
 
     def collect(self):  # noqa: ANN201 (prometheus collector protocol)
         import asyncio
@@ -93,8 +99,8 @@ class _ProcessCollector:
         except OSError:
             fds = 0
         try:
-            tasks = len(asyncio.all_tasks())
-        except RuntimeError:
+            tasks = len(asyncio.all_tasks(self.loop)) if self.loop is not None else 0
+        except RuntimeError:  # the loop's task set changed while it was read
             tasks = 0
         for name, doc, value in (("process_resident_bytes", "Resident memory", rss),
                                  ("process_open_fds_count", "Open file descriptors", fds),

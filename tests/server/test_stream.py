@@ -27,7 +27,14 @@ ISSUED: list[str] = []
 def server(bundles):
     with live_server(bundles, max_sessions=2, faults=True, sessions_per_minute_per_key=10_000,
                      allowed_origins=["https://app.example"]) as s:
+        tasks, fds = s.metric("asyncio_tasks"), s.metric("process_open_fds_count")
+        assert tasks > 0 and fds > 0
         yield s
+        time.sleep(2)  # the common oracle (RELIABILITY.md): back to the baseline
+        assert s.metric("active_sessions") == 0 and not s.state.manager.sessions
+        assert abs(s.metric("asyncio_tasks") - tasks) <= 2
+        assert s.metric("process_open_fds_count") - fds <= 3
+        assert s.metric("send_queue_depth") == 0
         assert s.logs.tracebacks() == []
         log = s.logs.text()
         assert ISSUED and not [t for t in ISSUED if t in log], "a ticket reached the log"
@@ -346,3 +353,33 @@ def test_drain_finishes_utterances_then_closes_1012(bundles):
         server._thread.join(15)
         assert not server._thread.is_alive(), "the server did not exit after the drain"
         assert server.logs.tracebacks() == []
+
+
+def test_say_interrupt_100_times_leaks_nothing(bundles):
+    with live_server(bundles, control_messages_per_s=5000) as server:
+        async def go():
+            async with httpx.AsyncClient(base_url=server.url) as c:
+                info = await new_session(c)
+                async with connect(info) as ws:
+                    await read_until(ws, "ready")
+                    tasks = server.metric("asyncio_tasks")
+                    say = json.dumps({"type": "say", "visemes": [
+                        {"viseme": "aa", "start_s": 0, "end_s": 0.3}]})
+                    for _ in range(100):
+                        await ws.send(say)
+                        await ws.send('{"type": "interrupt"}')
+                    await ws.send('{"type": "ping", "request_id": "last"}')
+                    texts, _ = await read_until(ws, "pong")
+                    assert sum(t["type"] == "queued" for t in texts) == 100
+                    assert not [t for t in texts if t["type"] == "error"]
+                    await asyncio.sleep(0.5)
+                    assert not server.state.manager.sessions[info["session_id"]].speaking
+                    assert abs(server.metric("asyncio_tasks") - tasks) <= 2
+                    said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                         json={"text": "Still here."})).json()
+                    _, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
+                    assert abs(sum(h["utterance_id"] == said["utterance_id"] for h, _ in frames
+                                   if h["kind"] == 1) - said["frames"]) <= 1
+                await wait_free(server)
+
+        run(go())
