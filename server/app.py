@@ -15,6 +15,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 
 from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
 
 from server.auth import ApiKeys, Tickets
 from server.avatars import Avatars
@@ -97,5 +98,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
         app.include_router(debug.router)
         log.warning("debug fault hooks are enabled (AVATAR_FAULTS=1)")
+    if settings.allowed_origins:  # never "*", never with credentials (Settings refuses "*")
+        app.add_middleware(CORSMiddleware, allow_origins=settings.allowed_origins,
+                           allow_credentials=False, allow_methods=["GET", "POST", "DELETE"],
+                           allow_headers=["Authorization", "Content-Type"], max_age=600)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     return app

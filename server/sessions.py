@@ -48,6 +48,7 @@ class ServerSession:
         self.last_activity = time.monotonic()
         self.freed = False
         self.created = time.time()
+        self.started = time.monotonic()
 
     def touch(self) -> None:
         self.last_activity = time.monotonic()
@@ -111,6 +112,8 @@ class SessionManager:
                                 connect_by=time.monotonic() + self.settings.ticket_ttl_s)
         self.sessions[session_id] = session
         self.metrics.active_sessions.set(len(self.sessions))
+        log.info("session %s created on %s (%d held)", session_id[:8], avatar.id,
+                 len(self.sessions))
         return session, self.tickets.issue(session_id)
 
     def get(self, session_id: str, key: str | None = None) -> ServerSession:
@@ -129,6 +132,7 @@ class SessionManager:
         self.tickets.revoke(session.id)
         self.metrics.active_sessions.set(len(self.sessions))
         self.metrics.sessions_total.labels(outcome).inc()
+        log.info("session %s ended: %s (%d held)", session.id[:8], outcome, len(self.sessions))
         await session.runtime.aclose()
 
     async def end(self, session: ServerSession, close: StreamClose, outcome: str) -> None:
@@ -153,6 +157,10 @@ class SessionManager:
             for s in list(self.sessions.values()):
                 if s.connection is None and now > s.connect_by:
                     self._spawn(self.free(s, "expired"))
+                elif s.connection is not None and now - s.started > self.settings.max_session_s:
+                    s.connection.request_close(StreamClose(
+                        CloseCode.POLICY, "session_time_limit", "the session reached its limit "
+                        f"of {self.settings.max_session_s:g} s"), "policy")
                 elif (s.connection is not None and not s.speaking
                       and now - s.last_activity > self.settings.idle_timeout_s):
                     s.connection.request_close(StreamClose(

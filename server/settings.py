@@ -71,8 +71,8 @@ class Settings(BaseSettings):
     """Bearer keys for REST; empty: the API is open, which is only allowed on a loopback host."""
     allowed_origins: list[str] = []
     """Origins (``scheme://host[:port]``) a browser may open the stream from, besides the
-    server's own loopback origins. A connection without an Origin header (not a browser) needs
-    only its ticket."""
+    server's own, and that may call the REST API cross-origin (CORS, without credentials). A
+    connection without an Origin header (not a browser) needs only its ticket."""
     max_text_chars: Annotated[int, Field(ge=1, le=20_000)] = 2000
     """Longest text of one utterance, counted after normalization."""
     max_utterance_s: Annotated[float, Field(gt=0, le=600)] = 30.0
@@ -85,6 +85,8 @@ class Settings(BaseSettings):
     """How long a stream ticket is valid; a session nobody connects to ends when it lapses."""
     idle_timeout_s: Annotated[float, Field(gt=0, le=86_400)] = 300.0
     """A connected session with no utterance and no client message for this long is closed."""
+    max_session_s: Annotated[float, Field(gt=0, le=7 * 86_400)] = 8 * 3600.0
+    """The longest a session may last, however busy (its stream closes 1008 then)."""
     drain_timeout_s: Annotated[float, Field(ge=0, le=3600)] = 30.0
     """How long a drain waits for running utterances before closing sessions with 1012."""
     send_queue_frames: Annotated[int, Field(ge=1, le=64)] = 4

@@ -17,7 +17,8 @@ KEY_A, KEY_B = "key-alpha-123456", "key-bravo-654321"
 @pytest.fixture(scope="module")
 def client(bundles):
     settings = make_settings(bundles, max_sessions=3, max_sessions_per_key=3,
-                             sessions_per_minute_per_key=1000, max_body_bytes=4096)
+                             sessions_per_minute_per_key=1000, max_body_bytes=4096,
+                             allowed_origins=["https://app.example"])
     with TestClient(create_app(settings)) as c:
         yield c
 
@@ -226,3 +227,31 @@ def test_openapi_lists_every_route(client):
                  "/v1/sessions/{session_id}", "/v1/render", "/admin/drain"):
         assert path in paths
     assert "ErrorResponse" in client.get("/openapi.json").json()["components"]["schemas"]
+
+
+def test_cors_allows_only_the_listed_origins_without_credentials(client):
+    def preflight(origin: str):
+        return client.options("/v1/sessions", headers={
+            "Origin": origin, "Access-Control-Request-Method": "POST",
+            "Access-Control-Request-Headers": "authorization,content-type"})
+
+    ok = preflight("https://app.example")
+    assert ok.headers["access-control-allow-origin"] == "https://app.example"
+    assert "access-control-allow-credentials" not in ok.headers
+    for origin in ("https://evil.example", "https://app.example.evil.net", "null"):
+        assert "access-control-allow-origin" not in preflight(origin).headers
+    plain = client.get("/v1/avatars", headers={"Origin": "https://evil.example"})
+    assert "access-control-allow-origin" not in plain.headers
+
+
+def test_session_creations_per_minute_are_limited_per_key(bundles):
+    settings = make_settings(bundles, api_keys=[KEY_A, KEY_B], sessions_per_minute_per_key=2)
+    with TestClient(create_app(settings)) as c:
+        for _ in range(2):
+            sid = c.post("/v1/sessions", json={}, headers=auth(KEY_A)).json()["session_id"]
+            assert c.delete(f"/v1/sessions/{sid}", headers=auth(KEY_A)).status_code == 204
+        third = c.post("/v1/sessions", json={}, headers=auth(KEY_A))
+        err = assert_error(third, 429, "rate_limited")
+        assert "in 60 s" in err["message"] and 0 < int(third.headers["Retry-After"]) <= 60
+        other = c.post("/v1/sessions", json={}, headers=auth(KEY_B))  # keys are apart
+        assert other.status_code == 201

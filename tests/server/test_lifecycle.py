@@ -41,6 +41,22 @@ def test_idle_timeout_and_unconnected_sessions_end(bundles):
         assert server.metric("sessions_total", outcome="idle_timeout") == 1
 
 
+def test_a_session_past_its_time_limit_closes_1008(bundles):
+    with live_server(bundles, max_session_s=0.5) as server:
+        async def go():
+            async with httpx.AsyncClient(base_url=server.url) as c:
+                info = await new_session(c)
+                async with connect(info) as ws:
+                    texts, _ = await read_until(ws, "error", timeout_s=10)
+                    assert texts[-1]["code"] == "session_time_limit"
+                    assert texts[-1]["close_code"] == 1008
+                await asyncio.sleep(0.3)
+                assert not server.state.manager.sessions
+
+        run(go())
+        assert server.metric("sessions_total", outcome="policy") == 1
+
+
 def test_half_open_client_is_closed_by_the_keepalive(bundles):
     interval, timeout = 0.3, 0.6
     with live_server(bundles, ws_ping_interval_s=interval, ws_ping_timeout_s=timeout) as server:

@@ -69,7 +69,10 @@ async def close_code(ws) -> tuple[int, list[dict]]:  # noqa: ANN001
                 if isinstance(m, str):
                     texts.append(json.loads(m))
     except ConnectionClosed as exc:
-        return (exc.rcvd.code if exc.rcvd else 1006), texts
+        if exc.rcvd is None:
+            return 1006, texts
+        assert len(exc.rcvd.reason.encode()) <= 123
+        return exc.rcvd.code, texts
 
 
 def test_happy_path_frames_equal_duration_then_ended(server):
