@@ -1,4 +1,7 @@
-"""The avatar server (FastAPI + WebSocket streaming); filled in by the server issue.
+"""The avatar server: REST + WebSocket streaming of ``avatar_runtime`` sessions.
 
-It imports ``avatar_runtime`` only, never torch.
+``create_app(settings)`` (``server.app``) builds the app; ``server.run.serve(settings)`` (or
+``avatar serve``, ``python -m server``) runs it under uvicorn with the production flags. The
+wire format is ``server.protocol`` (docs/protocol.md); docs/server.md has the rest. It imports
+``avatar_runtime`` only, never torch.
 """

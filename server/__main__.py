@@ -1,6 +1,7 @@
-"""``python -m server``: serve with settings from the environment (``AVATAR_*``)."""
+"""``python -m server``: the same as ``avatar serve`` (settings from ``AVATAR_*`` and flags)."""
 
-from server.run import serve
-from server.settings import Settings
+import sys
 
-serve(Settings())
+from avatar_runtime.cli import main
+
+sys.exit(main(["serve", *sys.argv[1:]]))

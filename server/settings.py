@@ -2,16 +2,16 @@
 
 Every field is read from the environment as ``AVATAR_<FIELD>`` (``AVATAR_MAX_SESSIONS=4``; lists
 as JSON, ``AVATAR_API_KEYS='["k1","k2"]'``) or from a ``.env`` file. Nothing is created at import
-time: ``create_app(settings)`` takes one, ``get_settings()`` builds it from the environment when a
-command needs it. ``uvicorn_options(settings)`` is the one place the production uvicorn flags live;
-``avatar serve`` and the tests' real server both use it, so tests run what production runs.
+time: ``create_app(settings)`` takes one (default: ``Settings()``, read from the environment then),
+and ``avatar serve`` builds one from the environment and its flags. ``uvicorn_options(settings)``
+is the one place the production uvicorn flags live; ``avatar serve`` and the tests' real server
+both use it, so tests run what production runs.
 """
 
 from __future__ import annotations
 
 import ipaddress
 import json
-from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args, get_origin
 
@@ -131,12 +131,6 @@ class Settings(BaseSettings):
 
     def key_values(self) -> list[str]:
         return [k.get_secret_value() for k in self.api_keys]
-
-
-@lru_cache
-def get_settings() -> Settings:
-    """Settings from the environment, built once (for commands, not for tests)."""
-    return Settings()
 
 
 def settings_reference() -> str:

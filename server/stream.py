@@ -157,7 +157,28 @@ class Connection:
         self.queue.put(Outbound(json.dumps(message), self._pts))
 
     async def run(self, subprotocol: str | None) -> None:
-        """Accept, then stream until the connection ends; always frees the session."""
+        """Accept, then stream until the connection ends; always frees the session (also when
+        the handler itself is cancelled, as at a forced shutdown)."""
+        outcome, freed_from = "error", time.perf_counter()
+        try:
+            close, outcome, client_code = await self._stream(subprotocol)
+            freed_from = time.perf_counter()
+            if close is not None:
+                await self._close_with(close)
+            code = close.code if close is not None else client_code
+            self.state.metrics.ws_close.labels(str(code)).inc()
+        except asyncio.CancelledError:
+            outcome = "shutdown"
+            raise
+        finally:
+            self.queue.clear()
+            await self.state.manager.free(self.session, outcome)
+            self.state.metrics.session_free.observe(time.perf_counter() - freed_from)
+            self.done.set()
+
+    async def _stream(self, subprotocol: str | None) -> tuple[StreamClose | None, str,
+                                                               int | None]:
+        """The four tasks; returns (the close to send, the outcome, the client's close code)."""
         close: StreamClose | None = None
         outcome, client_code = "error", None
         try:
@@ -183,17 +204,7 @@ class Connection:
                       exc_info=not isinstance(exc, AvatarError))
             close = StreamClose(CloseCode.INTERNAL, "internal", "the avatar pipeline failed "
                                 "for this session")
-        freed_from = time.perf_counter()
-        try:
-            if close is not None:
-                await self._close_with(close)
-            code = close.code if close is not None else client_code
-            self.state.metrics.ws_close.labels(str(code)).inc()
-        finally:
-            self.queue.clear()
-            await self.state.manager.free(self.session, outcome)
-            self.state.metrics.session_free.observe(time.perf_counter() - freed_from)
-            self.done.set()
+        return close, outcome, client_code
 
     def _ready_message(self) -> dict:
         a = self.session.avatar
