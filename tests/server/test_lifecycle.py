@@ -171,3 +171,25 @@ def test_avatar_serve_refuses_unsafe_settings(env, message):
     proc = _serve(env)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 1 and message in out and "Traceback" not in out
+
+
+def test_a_huge_chunked_body_is_refused_without_buffering_it(bundles):
+    with live_server(bundles) as server:
+        rss0 = server.metric("process_resident_bytes")
+        sent = 0
+
+        def body():
+            nonlocal sent
+            chunk = b"x" * 2**20
+            for _ in range(200):  # 200 MB if the server read it all
+                sent += len(chunk)
+                yield chunk
+
+        try:
+            r = httpx.post(f"{server.url}/v1/render", content=body(),
+                           headers={"content-type": "application/json"}, timeout=30)
+            assert r.status_code == 413 and r.json()["error"]["code"] == "payload_too_large"
+        except httpx.HTTPError:
+            pass  # the server answered and closed while the client was still sending
+        assert server.metric("process_resident_bytes") - rss0 < 10 * 2**20
+        assert httpx.get(f"{server.url}/livez").status_code == 200
