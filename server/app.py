@@ -65,6 +65,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics.watch_loop(asyncio.get_running_loop())
         state.manager.start()
         await state.avatars.load()
+        if state.avatars.loaded and settings.port:
+            log.info("ready: %s; API docs at http://%s:%d/docs", ", ".join(state.avatars.loaded),
+                     settings.host, settings.port)
         try:
             yield
         finally:
