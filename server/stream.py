@@ -100,14 +100,12 @@ class OutQueue:
         self._metrics.send_queue_depth.dec(n)
 
     def drop_utterances(self, ids: set[str]) -> None:
-        """Forget queued video and audio of interrupted utterances (their events stay)."""
+        """Forget queued video and audio of interrupted utterances (their events stay). Not
+        counted as dropped: that count is for slow connections."""
         keep = deque(i for i in self._items if not (isinstance(i.data, bytes)
                                                     and i.utterance_id in ids))
-        video = sum(i.video for i in keep)
         self._metrics.send_queue_depth.dec(len(self._items) - len(keep))
-        self.dropped += self._video - video
-        self._metrics.frames_dropped.inc(self._video - video)
-        self._items, self._video = keep, video
+        self._items, self._video = keep, sum(i.video for i in keep)
 
     def lag_frames(self, newest_pts: int) -> int:
         return newest_pts - self._items[0].pts if self._items else 0

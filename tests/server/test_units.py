@@ -171,3 +171,31 @@ def test_any_text_message_is_a_message_or_a_documented_error(text):
         parse_client(text)
     except (StreamClose, ValueError):
         pass
+
+
+def test_out_queue_drops_the_oldest_video_never_audio_or_control():
+    import asyncio
+    from types import SimpleNamespace
+
+    from server.metrics import Metrics
+    from server.stream import Outbound, OutQueue
+
+    metrics = Metrics()
+    q = OutQueue(2, SimpleNamespace(metrics=metrics))
+    q.put(Outbound('{"type": "ready"}', 0))
+    for pts in range(5):
+        q.put(Outbound(b"audio", pts, "u1"))
+        q.put(Outbound(b"video", pts, "u1", video=True))
+    assert q.dropped == 3 and len(q) == 1 + 5 + 2
+    assert q.lag_frames(4) == 4
+    q.put(Outbound(b"video", 5, "u2", video=True))
+    q.drop_utterances({"u1"})
+    assert q.dropped == 4  # one more for the u2 frame's room; the interrupt drop is not counted
+    items = asyncio.run(_drain(q))
+    assert [(i.pts, i.utterance_id) for i in items] == [(0, None), (5, "u2")]
+    assert metrics.registry.get_sample_value("frames_dropped_total") == 4
+    assert metrics.registry.get_sample_value("send_queue_depth") == 0
+
+
+async def _drain(q):  # noqa: ANN001, ANN202
+    return [await q.get() for _ in range(len(q))]
