@@ -118,6 +118,18 @@ def pack_audio(pts: int, utterance_id: str, pcm: np.ndarray, sample_rate_hz: int
                 memoryview(data).cast("B"), sample_rate_hz=sample_rate_hz)
 
 
+def sidecar_message(pts: int, utterance_id: str | None, viseme: int, params: np.ndarray,
+                    *, repeated: bool) -> dict[str, Any]:
+    """The ``frame`` message of a session with the sidecar: what video frame ``pts`` was made
+    from, for a client that drives its own avatar (params to 6 decimals)."""
+    from avatar_runtime.text.visemes import VISEMES, to_azure, to_polly
+
+    return {"type": "frame", "pts": pts, "utterance_id": utterance_id, "repeated": repeated,
+            "viseme": {"id": viseme, "ovr": VISEMES[viseme], "azure": to_azure(viseme),
+                       "polly": to_polly(viseme)},
+            "params": np.round(np.asarray(params, np.float64), 6).tolist()}
+
+
 def unpack(message: bytes) -> tuple[dict[str, Any], bytes]:
     """(header fields, payload) of a binary message; for clients and tests.
 

@@ -40,9 +40,9 @@ class ServerSession:
     """One client's session: the runtime session on an avatar and, once connected, its stream."""
 
     def __init__(self, session_id: str, key: str, avatar: Avatar, runtime: AvatarSession,
-                 *, tts: bool, connect_by: float) -> None:
+                 *, tts: bool, connect_by: float, sidecar: bool = False) -> None:
         self.id, self.key, self.avatar, self.runtime = session_id, key, avatar, runtime
-        self.tts = tts
+        self.tts, self.sidecar = tts, sidecar
         self.connect_by = connect_by
         self.connection: Connection | None = None
         self.last_activity = time.monotonic()
@@ -100,15 +100,15 @@ class SessionManager:
                               retry_after_s=RETRY_AFTER_S)
         self.rate.hit(key)
 
-    def create(self, key: str, avatar: Avatar, *, style: Any = None,
-               tts: bool = False) -> tuple[ServerSession, str]:
+    def create(self, key: str, avatar: Avatar, *, style: Any = None, tts: bool = False,
+               sidecar: bool = False) -> tuple[ServerSession, str]:
         """A new session and its stream ticket (``admit`` first; style errors raise here)."""
         self.admit(key)
         runtime = AvatarSession(avatar.engine, style=style, realtime=True,
                                 seed=self.settings.seed,
                                 max_duration_s=self.settings.max_utterance_s)
         session_id = uuid.uuid4().hex
-        session = ServerSession(session_id, key, avatar, runtime, tts=tts,
+        session = ServerSession(session_id, key, avatar, runtime, tts=tts, sidecar=sidecar,
                                 connect_by=time.monotonic() + self.settings.ticket_ttl_s)
         self.sessions[session_id] = session
         self.metrics.active_sessions.set(len(self.sessions))

@@ -41,6 +41,7 @@ from server.protocol import (
     pack_audio,
     pack_video,
     parse_client,
+    sidecar_message,
 )
 
 if TYPE_CHECKING:
@@ -268,6 +269,9 @@ class Connection:
             async for item in frames:
                 self._pts = item.pts
                 if isinstance(item, VideoFrame):
+                    if self.session.sidecar:
+                        self._control(sidecar_message(item.pts, item.utterance_id, item.viseme,
+                                                      item.params, repeated=item.repeated))
                     self.queue.put(Outbound(pack_video(item.pts, item.utterance_id, item.rgba,
                                                        repeated=item.repeated),
                                             item.pts, item.utterance_id, video=True))

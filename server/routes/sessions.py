@@ -32,6 +32,10 @@ class CreateSession(BaseModel):
     tts: bool = False
     """Speak text utterances with the built-in TTS (audio is streamed) unless one says
     otherwise."""
+    sidecar: bool = False
+    """Also send, before each video frame, a ``frame`` text message with the frame's animation
+    parameters ``[x_mouth | x_eyes | x_pose]`` (518) and its viseme as OVR, Azure and Polly
+    IDs: enough to drive another avatar from the same animation (docs/protocol.md)."""
 
 
 class SessionCreated(BaseModel):
@@ -79,7 +83,8 @@ class StyleRequest(BaseModel):
 async def create(state: State, key: Key, body: CreateSession, request: Request) -> Any:
     avatars = state.avatars
     avatar = avatars.get(body.avatar or avatars.default_id or "default")
-    session, ticket = state.manager.create(key, avatar, style=body.style, tts=body.tts)
+    session, ticket = state.manager.create(key, avatar, style=body.style, tts=body.tts,
+                                           sidecar=body.sidecar)
     base = str(request.base_url).rstrip("/")
     ws_base = "wss" + base[5:] if base.startswith("https") else "ws" + base[4:]
     w, h = avatar.engine.size

@@ -386,3 +386,42 @@ def test_say_interrupt_100_times_leaks_nothing(bundles):
                 await wait_free(server)
 
         run(go())
+
+
+def test_the_sidecar_carries_what_each_frame_was_made_from(server):
+    import numpy as np
+
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c, sidecar=True)
+            async with connect(info) as ws:
+                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                     json={"text": "Hello there."})).json()
+                uid = said["utterance_id"]
+                texts, frames = await read_until(ws, "ended", utterance_id=uid)
+            await wait_free(server)
+        return said, texts, frames
+
+    said, texts, frames = run(go())
+    uid = said["utterance_id"]
+    side = {t["pts"]: t for t in texts if t["type"] == "frame"}
+    video = {h["pts"]: p for h, p in frames if h["kind"] == 1}
+    mine = [t for t in side.values() if t["utterance_id"] == uid]
+    assert abs(len(mine) - said["frames"]) <= 1
+    assert [t["viseme"]["id"] for t in sorted(mine, key=lambda t: t["pts"])] == \
+        said["visemes"][:len(mine)]
+    v = mine[len(mine) // 2]["viseme"]
+    assert set(v) == {"id", "ovr", "azure", "polly"} and isinstance(v["azure"], int)
+    engine = server.state.avatars.loaded["tiny"].engine
+    checked = 0
+    for pts in sorted(side)[-40::8]:
+        t = side[pts]
+        if t["repeated"] or pts not in video:
+            continue
+        params = np.asarray(t["params"], np.float32)
+        assert params.shape == (518,)
+        again = engine.render(params[None])[0].astype(np.int16)
+        sent = np.frombuffer(video[pts], np.uint8).reshape(again.shape).astype(np.int16)
+        assert np.abs(again - sent).mean() < 1.0  # the sidecar's params made this frame
+        checked += 1
+    assert checked >= 3
