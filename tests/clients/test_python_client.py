@@ -1,0 +1,114 @@
+"""The Python client and ``avatar-client`` against a real server (tiny bundle)."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from avatar_runtime.media import read_png_sequence, read_video
+from clients.python.avatar_client import AvatarClient, StreamClosed
+from clients.python.avatar_client.cli import main
+from tests.server.conftest import LiveServer, live_server, make_settings
+
+
+@pytest.fixture(scope="module")
+def server(bundles):
+    with live_server(bundles, max_sessions=2) as s:
+        yield s
+
+
+def test_say_to_webm_has_the_frames_and_the_matte(server, tmp_path, capsys):
+    out = tmp_path / "hello.webm"
+    assert main(["--url", server.url, "say", "Hello there, friend.", "--style", "happy",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    written, expected = (int(w) for w in (printed.split(": ")[1].split()[0],
+                                          printed.rsplit("expected ", 1)[1]))
+    assert abs(written - expected) <= 1
+    clip = read_video(out)
+    assert len(clip.frames) == written and clip.frames.shape[-1] == 4
+    alpha = clip.frames[..., 3]
+    assert alpha[:, 0, 0].max() < 40 and alpha[:, 64, 64].min() > 200
+
+
+def test_say_with_tts_to_frames_and_webm_carries_the_speech(server, tmp_path, capsys):
+    frames = tmp_path / "frames"
+    assert main(["--url", server.url, "say", "Good morning.", "--tts",
+                 "--frames", str(frames)]) == 0
+    clip = read_png_sequence(frames)
+    assert len(clip.frames) > 20 and clip.audio is not None and clip.audio.duration_s > 0.3
+    out = tmp_path / "speech.webm"
+    assert main(["--url", server.url, "say", "Good morning.", "--tts", "--out", str(out)]) == 0
+    webm = read_video(out)
+    assert webm.audio is not None and abs(webm.audio.duration_s - clip.audio.duration_s) < 0.15
+    assert np.abs(webm.frames.astype(int) - clip.frames.astype(int)).mean() < 6  # same frames
+
+
+def test_avatars_and_stream_commands(server, capsys):
+    assert main(["--url", server.url, "avatars"]) == 0
+    listing = capsys.readouterr().out
+    assert "tiny (default): 128x128 at 25 fps" in listing and "neutral *" in listing
+    assert main(["--url", server.url, "stream", "Hello there.", "How are you today?"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("fps ") for line in lines)
+    assert lines[-1].startswith("2 utterances, TTFF mean")
+
+
+def test_errors_are_one_line(server, capsys, tmp_path):
+    assert main(["--url", server.url, "say", "Hi.", "--style", "nobody",
+                 "--out", str(tmp_path / "x.webm")]) == 1
+    assert "422 invalid_request" in capsys.readouterr().err
+    assert main(["--url", "http://127.0.0.1:9", "avatars"]) == 1
+    assert "cannot reach" in capsys.readouterr().err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_reconnect_after_a_server_restart(bundles):
+    port = _free_port()
+    first = LiveServer(make_settings(bundles, port=port, drain_timeout_s=0))
+    first.__enter__()
+    second: list[LiveServer] = []
+
+    async def go() -> dict:
+        async with AvatarClient(first.url) as client:
+            session = await client.session(style="happy")
+            old = session.id
+            first.server.handle_exit(15, None)  # SIGTERM: drain, 1012, exit
+            with pytest.raises(StreamClosed) as closed:
+                async for _ in session.messages():
+                    pass
+            assert closed.value.restart and closed.value.error["code"] == "server_draining"
+            await asyncio.to_thread(first._thread.join, 30)
+
+            def restart() -> None:
+                s = LiveServer(make_settings(bundles, port=port))
+                second.append(s.__enter__())
+
+            starter = threading.Thread(target=restart)
+            starter.start()  # the client retries while the new server comes up
+            await session.reconnect(attempts=40, first_delay_s=0.2, max_delay_s=1.0)
+            await asyncio.to_thread(starter.join, 60)
+            assert session.id != old and session.ready["type"] == "ready"
+            said = await session.say("Back again.")
+            got = [p async for p in session.utterance(said["utterance_id"])
+                   if not isinstance(p, dict) and p.is_video
+                   and p.utterance_id == said["utterance_id"]]
+            await session.close()
+            return {"said": said, "got": len(got)}
+
+    try:
+        result = asyncio.run(go())
+        assert abs(result["got"] - result["said"]["frames"]) <= 1
+    finally:
+        first.__exit__()
+        for s in second:
+            s.__exit__()
