@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install system-packages test lint serve bench-server head render-head bench-raster face bench-face animation \
+.PHONY: install system-packages test test-packages lint serve bench-server head render-head bench-raster face bench-face animation \
 	bench-animation renderer bench-renderer avatar bench clean
 
 install: system-packages $(STAMP)
@@ -28,11 +28,15 @@ $(STAMP): pyproject.toml
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
-test: install
+test: install test-packages
 	$(BIN)/python -m pytest
 
+# chromium for the browser test: only for tests, so not in apt-packages.txt (the images' list).
+test-packages:
+	@scripts/install_system_packages.sh apt-packages-test.txt
+
 serve: install
-	@echo "serving avatars/ on http://$(HOST):$(PORT): API docs at http://$(HOST):$(PORT)/docs, protocol in docs/protocol.md"
+	@echo "serving avatars/: the web page at http://$(HOST):$(PORT)/ , API docs at http://$(HOST):$(PORT)/docs"
 	$(BIN)/avatar serve --host $(HOST) --port $(PORT)
 
 # The server under 1, 2 and 4 concurrent sessions (docs/server.md, ~2 min).

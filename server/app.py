@@ -96,6 +96,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     for module in (health, avatars, sessions, render, stream):
         app.include_router(module.router)
+    if settings.web_root is not None:
+        from server.routes.web import mount_web
+
+        mount_web(app, settings.web_root)
     if settings.faults:
         from server.routes import debug
 

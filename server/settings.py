@@ -39,6 +39,12 @@ def default_bundles() -> Path:
     return default_bundle().parent
 
 
+def default_web_root() -> Path | None:
+    """``clients/web`` of the checkout this package is in, if it is there."""
+    root = Path(__file__).resolve().parents[1] / "clients" / "web"
+    return root if (root / "index.html").is_file() else None
+
+
 class Settings(BaseSettings):
     """What an operator sets (docs/server.md has the table; every field is ``AVATAR_<FIELD>``)."""
 
@@ -55,6 +61,8 @@ class Settings(BaseSettings):
     bundles: Path = Field(default_factory=default_bundles)
     """A directory of avatar bundles: each sub-directory with a manifest.json is one avatar, its
     directory name the avatar id."""
+    web_root: Path | None = Field(default_factory=lambda: default_web_root())
+    """The web client's directory, served at ``/``; none: no page."""
     profile: Literal["cpu", "paper"] = "cpu"
     """Runtime profile: ``cpu`` (onnxruntime CPU) or ``paper`` (CUDA, onnxruntime-gpu)."""
     allow_cpu_fallback: bool = False
@@ -138,7 +146,8 @@ def settings_reference() -> str:
     rows = ["| variable | type | default | what |", "|---|---|---|---|"]
     for name, info in Settings.model_fields.items():
         if info.default_factory is not None:
-            default = "`avatars/`" if name == "bundles" else "(computed)"
+            default = {"bundles": "`avatars/`", "web_root": "`clients/web/`"}.get(name,
+                                                                               "(computed)")
         else:
             default = f"`{json.dumps(info.default)}`" if info.default is not None else "none"
         if get_origin(info.annotation) is Literal:

@@ -1,0 +1,228 @@
+// The avatar web client: one session, drawn on a canvas with its alpha, speech through Web Audio.
+// Protocol: docs/protocol.md (a 36-byte little-endian header, then RGBA or PCM s16le).
+// No build step: a plain ES module the server serves at /web/app.js.
+
+const $ = (id) => document.getElementById(id);
+const HEADER = 36;
+const VIDEO = 1, AUDIO = 2;
+
+const app = {
+  ws: null, session: null, avatar: null, fps: 25, format: null,
+  framesDrawn: 0, frameTimes: [], serverDropped: 0, clientGaps: 0, lastPts: null,
+  sayTimes: new Map(), requestIds: new Map(), speaking: null, ttffMs: null,
+  audio: null, nextAudioTime: 0, errors: [], closed: null, retries: 0,
+};
+window.avatarApp = app;  // for tests and the curious
+
+function show(id, text) { $(id).textContent = text; }
+
+function fail(message) {
+  app.errors.push(String(message));
+  show("error", String(message));
+}
+
+function authHeaders() {
+  const key = $("key").value.trim();
+  return key ? { Authorization: `Bearer ${key}` } : {};
+}
+
+async function api(method, path, body) {
+  const init = { method, headers: { ...authHeaders() } };
+  if (body !== undefined) {
+    init.headers["Content-Type"] = "application/json";
+    init.body = JSON.stringify(body);
+  }
+  const response = await fetch(path, init);
+  const data = response.headers.get("content-type")?.includes("json") ? await response.json() : {};
+  if (!response.ok) {
+    const e = data.error || { code: `http_${response.status}`, message: response.statusText };
+    const error = new Error(`${e.code}: ${e.message}`);
+    error.status = response.status;
+    throw error;
+  }
+  return data;
+}
+
+// Which video format to ask for. The server offers raw RGBA (canvas putImageData); encoded
+// formats would be chosen here by feature detection once the server lists them.
+function chooseFormat(offered) {
+  const supported = [];
+  if (window.MediaSource?.isTypeSupported?.('video/webm; codecs="vp8"')) supported.push("webm-vp8");
+  if (window.VideoDecoder) supported.push("webcodecs");
+  const pick = (offered || ["rgba"]).find((f) => f !== "rgba" && supported.includes(f)) || "rgba";
+  const note = pick === "rgba"
+    ? `rgba (raw, canvas putImageData); browser can decode: ${supported.join(", ") || "none"}; `
+      + `server offers: ${(offered || ["rgba"]).join(", ")}`
+    : pick;
+  return { pick, note };
+}
+
+async function connect() {
+  show("error", "");
+  app.closed = null;
+  show("state", "connecting");
+  const listing = await api("GET", "/v1/avatars");
+  app.avatar = await api("GET", `/v1/avatars/${encodeURIComponent(listing.default)}`);
+  setUpStyles(app.avatar);
+  const { pick, note } = chooseFormat(app.avatar.formats);
+  app.format = pick;
+  show("format", note);
+  app.session = await api("POST", "/v1/sessions", { avatar: app.avatar.id, format: pick });
+  const ws = new WebSocket(app.session.stream_url,
+                           ["avatar.v1", `avatar.ticket.${app.session.ticket}`]);
+  ws.binaryType = "arraybuffer";
+  ws.onmessage = (event) => (typeof event.data === "string" ? onText(event.data)
+                                                             : onBinary(event.data));
+  ws.onclose = onClose;
+  app.ws = ws;
+}
+
+function onText(text) {
+  const m = JSON.parse(text);
+  switch (m.type) {
+    case "ready": {
+      const canvas = $("avatar");
+      canvas.width = m.width;
+      canvas.height = m.height;
+      app.fps = m.fps;
+      app.retries = 0;
+      show("state", `streaming (${m.width}x${m.height} at ${m.fps} fps)`);
+      $("say").disabled = false;
+      $("stop").disabled = false;
+      break;
+    }
+    case "queued": app.requestIds.set(m.utterance_id, app.sayTimes.get(m.request_id)); break;
+    case "started": app.speaking = m.utterance_id; break;
+    case "ended": case "interrupted": if (app.speaking === m.utterance_id) app.speaking = null; break;
+    case "stats": app.serverDropped = m.frames_dropped; show("dropped", String(m.frames_dropped)); break;
+    case "error": fail(`${m.code}: ${m.message}`); break;
+    case "closed": show("state", `closed: ${m.reason}`); break;
+    default: break;  // pong, frame (sidecar)
+  }
+}
+
+function onBinary(buffer) {
+  const view = new DataView(buffer);
+  const magic = String.fromCharCode(...new Uint8Array(buffer, 0, 4));
+  if (magic !== "AVTR" || view.getUint8(4) !== 1) return fail("not a protocol-1 message");
+  const kind = view.getUint8(5), pts = view.getUint32(8, true);
+  const uid = new TextDecoder().decode(new Uint8Array(buffer, 12, 12)).replace(/\0+$/, "");
+  if (kind === VIDEO) {
+    const width = view.getUint16(24, true), height = view.getUint16(26, true);
+    const pixels = new Uint8ClampedArray(buffer, HEADER, width * height * 4);
+    // putImageData keeps the alpha: the page background shows through the matte
+    $("avatar").getContext("2d").putImageData(new ImageData(pixels, width, height), 0, 0);
+    frameDrawn(pts, uid);
+  } else if (kind === AUDIO) {
+    playAudio(new Int16Array(buffer, HEADER, view.getUint32(32, true) / 2),
+              view.getUint32(28, true));
+  }
+}
+
+function frameDrawn(pts, uid) {
+  const now = performance.now();
+  app.framesDrawn += 1;
+  if (app.lastPts !== null && pts > app.lastPts + 1) app.clientGaps += pts - app.lastPts - 1;
+  app.lastPts = pts;
+  app.frameTimes.push(now);
+  while (app.frameTimes.length && now - app.frameTimes[0] > 1000) app.frameTimes.shift();
+  const saidAt = uid && app.requestIds.get(uid);
+  if (saidAt !== undefined && saidAt !== null) {
+    app.ttffMs = now - saidAt;
+    show("ttff", `${app.ttffMs.toFixed(0)} ms`);
+    app.requestIds.set(uid, null);
+  }
+}
+
+function playAudio(samples, rate) {
+  const ctx = app.audio;
+  if (!ctx || ctx.state !== "running") return;  // no user gesture yet: silent
+  const buffer = ctx.createBuffer(1, samples.length, rate);
+  const channel = buffer.getChannelData(0);
+  for (let i = 0; i < samples.length; i++) channel[i] = samples[i] / 32768;
+  const source = ctx.createBufferSource();
+  source.buffer = buffer;
+  source.connect(ctx.destination);
+  // chunks play back to back; a small lead keeps them gapless, the frame shows as it comes
+  const start = Math.max(ctx.currentTime + 0.02, app.nextAudioTime);
+  source.start(start);
+  app.nextAudioTime = start + buffer.duration;
+}
+
+function onClose(event) {
+  app.closed = event.code;
+  $("say").disabled = true;
+  $("stop").disabled = true;
+  show("state", `closed (${event.code}${event.reason ? " " + event.reason : ""})`);
+  if (event.code === 1012 && app.retries < 8) {  // the server restarts: a new session, backoff
+    const delay = Math.min(10000, 500 * 2 ** app.retries++);
+    show("state", `server restarting; reconnecting in ${(delay / 1000).toFixed(1)} s`);
+    setTimeout(() => connect().catch((e) => fail(e.message)), delay);
+  }
+}
+
+function say(text) {
+  if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return fail("not connected");
+  if (!app.audio) app.audio = new AudioContext();
+  app.audio.resume();
+  const requestId = `r${performance.now().toFixed(0)}`;
+  app.sayTimes.set(requestId, performance.now());
+  app.ws.send(JSON.stringify({ type: "say", request_id: requestId, text,
+                               tts: $("tts").checked }));
+}
+app.say = say;
+
+function setStyle(style, label) {
+  if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return;
+  app.ws.send(JSON.stringify({ type: "set_style", style }));
+  show("style-name", label);
+}
+
+function setUpStyles(avatar) {
+  const presets = $("presets");
+  presets.replaceChildren();
+  for (const p of avatar.styles) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.textContent = p.name;
+    b.onclick = () => { setStyle(p.name, p.name); if (p.point) placeMarker(p.point); };
+    presets.append(b);
+  }
+  const map = avatar.style_map;
+  const img = $("map-img");
+  if (!map) { img.hidden = true; return; }
+  img.src = map.url;
+  img.onclick = (event) => {
+    const scale = img.naturalWidth / img.clientWidth;
+    const px = event.offsetX * scale, py = event.offsetY * scale;
+    const [left, top, width, height] = map.box, [x0, x1, y0, y1] = map.extent;
+    if (px < left || px > left + width || py < top || py > top + height) return;
+    const point = [x0 + ((px - left) / width) * (x1 - x0), y1 - ((py - top) / height) * (y1 - y0)];
+    setStyle({ point }, `(${point[0].toFixed(2)}, ${point[1].toFixed(2)})`);
+    placeMarker(point);
+  };
+}
+
+function placeMarker([x, y]) {
+  const img = $("map-img"), marker = $("marker");
+  const [left, top, width, height] = app.avatar.style_map.box;
+  const [x0, x1, y0, y1] = app.avatar.style_map.extent;
+  const scale = img.clientWidth / img.naturalWidth;
+  marker.style.left = `${(left + ((x - x0) / (x1 - x0)) * width) * scale}px`;
+  marker.style.top = `${(top + ((y1 - y) / (y1 - y0)) * height) * scale}px`;
+  marker.hidden = false;
+}
+
+setInterval(() => show("fps", app.frameTimes.length ? String(app.frameTimes.length) : "-"), 500);
+window.addEventListener("error", (event) => fail(event.message));
+window.addEventListener("unhandledrejection", (event) => fail(event.reason?.message || event.reason));
+$("say-form").addEventListener("submit", (event) => { event.preventDefault(); say($("text").value); });
+$("stop").addEventListener("click", () => app.ws?.send(JSON.stringify({ type: "interrupt" })));
+$("background").addEventListener("input", (event) => {
+  $("backdrop").style.background = event.target.value;
+});
+$("connect").addEventListener("click", () => {
+  app.ws?.close();
+  connect().catch((e) => fail(e.message));
+});
+connect().catch((e) => fail(e.message));

@@ -1,0 +1,86 @@
+"""The web page in headless chromium against a real server: it connects, says a sentence, and
+draws changing frames whose matte is transparent; the page reports no error.
+
+With ``AVATAR_UPDATE_DOCS=1`` it runs on the default avatar instead of the tiny test bundle and
+the mid-sentence screenshot replaces docs/web/page.png.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.browser.cdp import Browser
+from tests.server.conftest import live_server
+
+ROOT = Path(__file__).resolve().parents[2]
+SENTENCE = "Hello, I am your assistant. How can I help you today?"
+PIXELS = """(() => {
+  const c = document.getElementById('avatar'), d = c.getContext('2d')
+      .getImageData(0, 0, c.width, c.height).data;
+  let sum = 0;
+  for (let i = 0; i < d.length; i += 4) sum += d[i] + 3 * d[i + 1] + 7 * d[i + 2];
+  const at = (x, y) => d[4 * (y * c.width + x) + 3];
+  return {sum, width: c.width, corner: at(0, 0), centre: at(c.width >> 1, c.height >> 1)};
+})()"""
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path):
+    docs = os.environ.get("AVATAR_UPDATE_DOCS") == "1"
+    with live_server(ROOT / "avatars" if docs else bundles, max_sessions=2) as server:
+        async def go() -> bytes:
+            async with Browser() as browser:
+                await browser.call("Page.navigate", url=server.url + "/")
+                await browser.wait_for("window.avatarApp && avatarApp.framesDrawn > 5")
+                assert "rgba" in await browser.js("document.getElementById('format').textContent")
+                await browser.js("""(() => { const b = document.getElementById('background');
+                    b.value = '#2b4a6f'; b.dispatchEvent(new Event('input')); })()""")
+                await browser.wait_for("document.getElementById('map-img').naturalWidth > 0")
+                style = await browser.js("""(() => {
+                    const img = document.getElementById('map-img'), r = img.getBoundingClientRect();
+                    img.dispatchEvent(new MouseEvent('click', {bubbles: true,
+                        clientX: r.left + r.width * 0.75, clientY: r.top + r.height * 0.3}));
+                    return document.getElementById('style-name').textContent; })()""")
+                assert re.fullmatch(r"\(-?\d+\.\d\d, -?\d+\.\d\d\)", style)  # a map point
+                await browser.js(f"avatarApp.say({SENTENCE!r})")
+                await browser.wait_for("avatarApp.speaking !== null")
+                samples = []
+                for _ in range(6):
+                    samples.append(await browser.js(PIXELS))
+                    await asyncio.sleep(0.15)
+                shot = await browser.call("Page.captureScreenshot", format="png")
+                rect = await browser.js("""(() => { const r = document.getElementById('avatar')
+                    .getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; })()""")
+                await browser.wait_for("avatarApp.speaking === null", timeout_s=30)
+                assert len({s["sum"] for s in samples}) >= 4  # the face moves
+                # the matte reaches the canvas (the tiny bundle's is ~9/255 at the corner)
+                assert all(s["corner"] < 32 and s["centre"] > 200 for s in samples)
+                assert await browser.js("avatarApp.ttffMs") > 0
+                assert await browser.js("avatarApp.errors") == []
+                assert browser.page_errors() == []
+                return base64.b64decode(shot["data"]), rect
+
+        png, rect = asyncio.run(go())
+        assert server.logs.tracebacks() == []
+    assert png[:4] == b"\x89PNG"
+    (tmp_path / "page.png").write_bytes(png)
+    from PIL import Image
+
+    shot = np.asarray(Image.open(tmp_path / "page.png").convert("RGB")).astype(int)
+    left, top, width, height = (round(v) for v in rect)
+    # where the matte is (nearly) 0 the page background shows through the avatar's frame
+    assert np.abs(shot[top + 12, left + 12] - [0x2B, 0x4A, 0x6F]).max() <= 12
+    assert np.abs(shot[top + height // 2, left + width // 2] - [0x2B, 0x4A, 0x6F]).max() > 40
+    if docs:
+        target = ROOT / "docs" / "web" / "page.png"
+        target.parent.mkdir(exist_ok=True)
+        shutil.copy(tmp_path / "page.png", target)
