@@ -22,6 +22,7 @@ from avatar_runtime.errors import AvatarError
 from avatar_runtime.session import Engine
 from server.errors import NotFound, Unavailable
 from server.metrics import Metrics
+from server.protocol import VIDEO_FORMATS
 from server.settings import Settings
 
 log = logging.getLogger("server")
@@ -43,7 +44,8 @@ class Avatar:
                    "description": p.description} for name, p in m.styles.items()]
         out: dict[str, Any] = {"id": self.id, "name": m.name, "fps": m.fps,
                                "width": self.engine.size[0], "height": self.engine.size[1],
-                               "default_style": self.engine.default_style, "styles": styles}
+                               "default_style": self.engine.default_style, "styles": styles,
+                               "formats": list(VIDEO_FORMATS)}
         if brief:
             return out
         sm = m.style_map

@@ -6,7 +6,7 @@ Binary messages (server -> client) are one 36-byte little-endian header and a pa
     0      4     magic b"AVTR"
     4      1     version (1)
     5      1     kind: 1 video, 2 audio
-    6      1     format: video 1 rgba; audio 1 pcm_s16le (other values reserved)
+    6      1     format: video 1 rgba, 2 webm-vp8, 3 webm-vp9; audio 1 pcm_s16le
     7      1     flags: bit 0 repeated (the slot repeats the previous image, rendering ran late)
     8      4     pts: uint32 frame slot at the stream's fps, counted from the first frame
     12     12    utterance id, ASCII; 12 zero bytes while idle
@@ -48,6 +48,15 @@ class VideoFormat(IntEnum):
     RGBA = 1
     """``height`` rows of ``width`` pixels of 4 bytes R, G, B, A; straight (not premultiplied)
     alpha, which is the avatar's matte."""
+    WEBM_VP8 = 2
+    """The bytes a live WebM stream (VP8 with alpha) grew by when frame ``pts`` was encoded:
+    appended in order from the first message on, they are one valid WebM stream."""
+    WEBM_VP9 = 3
+    """The same with VP9."""
+
+
+VIDEO_FORMATS = {"rgba": VideoFormat.RGBA, "webm-vp8": VideoFormat.WEBM_VP8,
+                 "webm-vp9": VideoFormat.WEBM_VP9}
 
 
 class AudioFormat(IntEnum):
@@ -109,6 +118,13 @@ def pack_video(pts: int, utterance_id: str | None, rgba: np.ndarray, *, repeated
     h, w = rgba.shape[:2]
     return pack(Kind.VIDEO, VideoFormat.RGBA, pts, utterance_id,
                 memoryview(np.ascontiguousarray(rgba, np.uint8)).cast("B"), width=w, height=h,
+                flags=FLAG_REPEATED if repeated else 0)
+
+
+def pack_chunk(fmt: VideoFormat, pts: int, utterance_id: str | None, data: bytes,
+               size: tuple[int, int], *, repeated: bool) -> bytes:
+    """A video message of an encoded stream (``data`` may be empty)."""
+    return pack(Kind.VIDEO, fmt, pts, utterance_id, data, width=size[0], height=size[1],
                 flags=FLAG_REPEATED if repeated else 0)
 
 

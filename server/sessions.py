@@ -40,9 +40,10 @@ class ServerSession:
     """One client's session: the runtime session on an avatar and, once connected, its stream."""
 
     def __init__(self, session_id: str, key: str, avatar: Avatar, runtime: AvatarSession,
-                 *, tts: bool, connect_by: float, sidecar: bool = False) -> None:
+                 *, tts: bool, connect_by: float, sidecar: bool = False,
+                 video_format: str = "rgba") -> None:
         self.id, self.key, self.avatar, self.runtime = session_id, key, avatar, runtime
-        self.tts, self.sidecar = tts, sidecar
+        self.tts, self.sidecar, self.video_format = tts, sidecar, video_format
         self.connect_by = connect_by
         self.connection: Connection | None = None
         self.last_activity = time.monotonic()
@@ -101,7 +102,7 @@ class SessionManager:
         self.rate.hit(key)
 
     def create(self, key: str, avatar: Avatar, *, style: Any = None, tts: bool = False,
-               sidecar: bool = False) -> tuple[ServerSession, str]:
+               sidecar: bool = False, video_format: str = "rgba") -> tuple[ServerSession, str]:
         """A new session and its stream ticket (``admit`` first; style errors raise here)."""
         self.admit(key)
         runtime = AvatarSession(avatar.engine, style=style, realtime=True,
@@ -109,6 +110,7 @@ class SessionManager:
                                 max_duration_s=self.settings.max_utterance_s)
         session_id = uuid.uuid4().hex
         session = ServerSession(session_id, key, avatar, runtime, tts=tts, sidecar=sidecar,
+                                video_format=video_format,
                                 connect_by=time.monotonic() + self.settings.ticket_ttl_s)
         self.sessions[session_id] = session
         self.metrics.active_sessions.set(len(self.sessions))

@@ -97,6 +97,8 @@ class Settings(BaseSettings):
     """The longest a session may last, however busy (its stream closes 1008 then)."""
     drain_timeout_s: Annotated[float, Field(ge=0, le=3600)] = 30.0
     """How long a drain waits for running utterances before closing sessions with 1012."""
+    stream_bitrate: Annotated[int, Field(ge=50_000, le=50_000_000)] = 1_000_000
+    """Target bits per second of an encoded (WebM) stream."""
     send_queue_frames: Annotated[int, Field(ge=1, le=64)] = 4
     """Video frames that may wait for one slow connection; the oldest is dropped beyond."""
     slow_client_lag_s: Annotated[float, Field(gt=0, le=60)] = 2.0

@@ -23,15 +23,18 @@ import json
 import logging
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from avatar_runtime.encode import WebMStreamEncoder
 from avatar_runtime.errors import AvatarError
 from avatar_runtime.session import AudioChunk, Event, VideoFrame
 from server.auth import TokenBucket
 from server.protocol import (
+    VIDEO_FORMATS,
     CloseCode,
     Interrupt,
     Ping,
@@ -39,6 +42,7 @@ from server.protocol import (
     SetStyle,
     StreamClose,
     pack_audio,
+    pack_chunk,
     pack_video,
     parse_client,
     sidecar_message,
@@ -141,6 +145,13 @@ class Connection:
         self._pts = 0
         self.playing: set[str] = set()
         """Utterances whose ``started`` the client got and whose end it has not yet."""
+        self.encoder: WebMStreamEncoder | None = None
+        self._encode_pool: ThreadPoolExecutor | None = None
+        if session.video_format != "rgba":  # one encoder and one encode thread per connection
+            self.encoder = WebMStreamEncoder(session.video_format, session.avatar.engine.size,
+                                             session.avatar.engine.fps,
+                                             bitrate=s.stream_bitrate)
+            self._encode_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="encode")
 
     @property
     def frames_dropped(self) -> int:
@@ -171,6 +182,8 @@ class Connection:
             raise
         finally:
             self.queue.clear()
+            if self._encode_pool is not None:
+                self._encode_pool.shutdown(wait=False, cancel_futures=True)
             await self.state.manager.free(self.session, outcome)
             self.state.metrics.session_free.observe(time.perf_counter() - freed_from)
             self.done.set()
@@ -210,7 +223,7 @@ class Connection:
         w, h = a.engine.size
         return {"type": "ready", "protocol": 1, "session_id": self.session.id,
                 "avatar": a.id, "fps": a.engine.fps, "width": w, "height": h,
-                "video_format": "rgba", "audio_format": "pcm_s16le"}
+                "video_format": self.session.video_format, "audio_format": "pcm_s16le"}
 
     async def _close_with(self, close: StreamClose) -> None:
         with contextlib.suppress(Exception):
@@ -272,9 +285,12 @@ class Connection:
                     if self.session.sidecar:
                         self._control(sidecar_message(item.pts, item.utterance_id, item.viseme,
                                                       item.params, repeated=item.repeated))
-                    self.queue.put(Outbound(pack_video(item.pts, item.utterance_id, item.rgba,
-                                                       repeated=item.repeated),
-                                            item.pts, item.utterance_id, video=True))
+                    if self.encoder is not None:
+                        await self._encoded(item)
+                    else:
+                        self.queue.put(Outbound(pack_video(item.pts, item.utterance_id,
+                                                           item.rgba, repeated=item.repeated),
+                                                item.pts, item.utterance_id, video=True))
                 elif isinstance(item, AudioChunk):
                     self.queue.put(Outbound(pack_audio(item.pts, item.utterance_id, item.pcm,
                                                        item.sample_rate_hz),
@@ -286,6 +302,17 @@ class Connection:
                                       f"fell over {self.state.settings.slow_client_lag_s:g} s "
                                       "behind the stream")
         raise StreamClose(CloseCode.NORMAL, "session_closed", "the session was closed")
+
+    async def _encoded(self, item: VideoFrame) -> None:
+        """One frame of an encoded stream. Its bytes are never dropped (the stream would break):
+        a client too slow for them falls behind and meets the lag limit (1013)."""
+        assert self.encoder is not None
+        data = await asyncio.get_running_loop().run_in_executor(
+            self._encode_pool, self.encoder.encode, item.rgba)
+        fmt = VIDEO_FORMATS[self.encoder.format]
+        self.queue.put(Outbound(pack_chunk(fmt, item.pts, item.utterance_id, data,
+                                           self.encoder.size, repeated=item.repeated),
+                                item.pts))
 
     def _event(self, event: Event) -> None:
         if event.kind == "started":

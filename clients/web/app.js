@@ -43,19 +43,79 @@ async function api(method, path, body) {
   return data;
 }
 
-// Which video format to ask for. The server offers raw RGBA (canvas putImageData); encoded
-// formats would be chosen here by feature detection once the server lists them.
+// Which video format to ask for: a live WebM (VP8/VP9 with alpha) through MediaSource when both
+// the server and this browser can, else raw RGBA drawn with putImageData. ?format=rgba (or
+// webm-vp8, webm-vp9) in the page's URL asks for one.
+const MIME = { "webm-vp8": 'video/webm; codecs="vp8"', "webm-vp9": 'video/webm; codecs="vp9"' };
+
 function chooseFormat(offered) {
-  const supported = [];
-  if (window.MediaSource?.isTypeSupported?.('video/webm; codecs="vp8"')) supported.push("webm-vp8");
-  if (window.VideoDecoder) supported.push("webcodecs");
-  const pick = (offered || ["rgba"]).find((f) => f !== "rgba" && supported.includes(f)) || "rgba";
-  const note = pick === "rgba"
-    ? `rgba (raw, canvas putImageData); browser can decode: ${supported.join(", ") || "none"}; `
-      + `server offers: ${(offered || ["rgba"]).join(", ")}`
-    : pick;
-  return { pick, note };
+  offered = offered || ["rgba"];
+  const can = (f) => f === "rgba" || Boolean(window.MediaSource?.isTypeSupported?.(MIME[f]));
+  const asked = new URLSearchParams(location.search).get("format");
+  const pick = asked && offered.includes(asked) && can(asked) ? asked
+    : ["webm-vp8", "webm-vp9"].find((f) => offered.includes(f) && can(f)) || "rgba";
+  const how = pick === "rgba" ? "raw RGBA, canvas putImageData" : "MediaSource, <video> with alpha";
+  const decodable = offered.filter(can).join(", ");
+  return { pick, note: `${pick} (${how}); this browser can play: ${decodable}` };
 }
+
+// The encoded path: every video message's payload is the next bytes of one WebM stream.
+const mse = { source: null, buffer: null, queue: [] };
+
+function startMse(format) {
+  const video = $("video");
+  mse.queue = [];
+  mse.buffer = null;
+  mse.source = new MediaSource();
+  video.src = URL.createObjectURL(mse.source);
+  mse.source.addEventListener("sourceopen", () => {
+    mse.buffer = mse.source.addSourceBuffer(MIME[format]);
+    mse.buffer.addEventListener("updateend", () => { keepLive(); feedMse(); });
+    feedMse();
+  }, { once: true });
+  $("avatar").hidden = true;
+  video.hidden = false;
+}
+
+function feedMse() {
+  const sb = mse.buffer;
+  if (!sb || sb.updating || !mse.queue.length) return;
+  const size = mse.queue.reduce((n, c) => n + c.byteLength, 0);
+  const all = new Uint8Array(size);
+  let at = 0;
+  for (const c of mse.queue) { all.set(c, at); at += c.byteLength; }
+  mse.queue = [];
+  sb.appendBuffer(all);
+}
+
+function keepLive() {
+  const video = $("video"), b = video.buffered;
+  if (!b.length) return;
+  const end = b.end(b.length - 1);
+  if (end - video.currentTime > 0.3) video.currentTime = Math.max(b.start(b.length - 1), end - 0.08);
+  if (b.length && mse.buffer && !mse.buffer.updating && video.currentTime - b.start(0) > 30) {
+    mse.buffer.remove(b.start(0), video.currentTime - 10);  // keep the buffer small
+  }
+  if (video.paused) video.play().catch(() => {});
+}
+
+// The pixels shown now (for tests): a checksum and the alpha at the corner and the centre.
+app.sample = () => {
+  const video = $("video"), canvas = $("avatar");
+  let source = canvas;
+  if (!video.hidden) {
+    source = document.createElement("canvas");
+    source.width = video.videoWidth;
+    source.height = video.videoHeight;
+    if (!source.width) return null;
+    source.getContext("2d").drawImage(video, 0, 0);
+  }
+  const d = source.getContext("2d").getImageData(0, 0, source.width, source.height).data;
+  let sum = 0;
+  for (let i = 0; i < d.length; i += 4) sum += d[i] + 3 * d[i + 1] + 7 * d[i + 2];
+  const alpha = (x, y) => d[4 * (y * source.width + x) + 3];
+  return { sum, corner: alpha(0, 0), centre: alpha(source.width >> 1, source.height >> 1) };
+};
 
 async function connect() {
   show("error", "");
@@ -68,6 +128,8 @@ async function connect() {
   app.format = pick;
   show("format", note);
   app.session = await api("POST", "/v1/sessions", { avatar: app.avatar.id, format: pick });
+  if (pick !== "rgba") startMse(pick);
+  else { $("video").hidden = true; $("avatar").hidden = false; }
   const ws = new WebSocket(app.session.stream_url,
                            ["avatar.v1", `avatar.ticket.${app.session.ticket}`]);
   ws.binaryType = "arraybuffer";
@@ -107,7 +169,11 @@ function onBinary(buffer) {
   if (magic !== "AVTR" || view.getUint8(4) !== 1) return fail("not a protocol-1 message");
   const kind = view.getUint8(5), pts = view.getUint32(8, true);
   const uid = new TextDecoder().decode(new Uint8Array(buffer, 12, 12)).replace(/\0+$/, "");
-  if (kind === VIDEO) {
+  if (kind === VIDEO && view.getUint8(6) !== 1) {  // a piece of the WebM stream
+    mse.queue.push(new Uint8Array(buffer, HEADER, view.getUint32(32, true)));
+    feedMse();
+    frameDrawn(pts, uid);
+  } else if (kind === VIDEO) {
     const width = view.getUint16(24, true), height = view.getUint16(26, true);
     const pixels = new Uint8ClampedArray(buffer, HEADER, width * height * 4);
     // putImageData keeps the alpha: the page background shows through the matte

@@ -25,8 +25,9 @@ class CreateSession(BaseModel):
 
     avatar: Annotated[str, Field(min_length=1, max_length=64)] | None = None
     """The avatar id (GET /v1/avatars); default: the server's default avatar."""
-    format: Literal["rgba"] = "rgba"
-    """Video payload of the stream: raw RGBA with the matte in A (docs/protocol.md)."""
+    format: Literal["rgba", "webm-vp8", "webm-vp9"] = "rgba"
+    """Video payload of the stream: raw RGBA with the matte in A, or a live WebM stream (VP8 or
+    VP9 with alpha) for a MediaSource (docs/protocol.md)."""
     style: Style | None = None
     """The style the session starts in; default: the avatar's default preset."""
     tts: bool = False
@@ -84,7 +85,7 @@ async def create(state: State, key: Key, body: CreateSession, request: Request) 
     avatars = state.avatars
     avatar = avatars.get(body.avatar or avatars.default_id or "default")
     session, ticket = state.manager.create(key, avatar, style=body.style, tts=body.tts,
-                                           sidecar=body.sidecar)
+                                           sidecar=body.sidecar, video_format=body.format)
     base = str(request.base_url).rstrip("/")
     ws_base = "wss" + base[5:] if base.startswith("https") else "ws" + base[4:]
     w, h = avatar.engine.size

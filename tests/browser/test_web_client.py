@@ -22,26 +22,19 @@ from tests.server.conftest import live_server
 
 ROOT = Path(__file__).resolve().parents[2]
 SENTENCE = "Hello, I am your assistant. How can I help you today?"
-PIXELS = """(() => {
-  const c = document.getElementById('avatar'), d = c.getContext('2d')
-      .getImageData(0, 0, c.width, c.height).data;
-  let sum = 0;
-  for (let i = 0; i < d.length; i += 4) sum += d[i] + 3 * d[i + 1] + 7 * d[i + 2];
-  const at = (x, y) => d[4 * (y * c.width + x) + 3];
-  return {sum, width: c.width, corner: at(0, 0), centre: at(c.width >> 1, c.height >> 1)};
-})()"""
-
-
 @pytest.mark.browser
 @pytest.mark.slow
-def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path):
-    docs = os.environ.get("AVATAR_UPDATE_DOCS") == "1"
+@pytest.mark.parametrize(("query", "fmt"), [("", "webm-vp8"), ("?format=rgba", "rgba")])
+def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path, query, fmt):
+    docs = os.environ.get("AVATAR_UPDATE_DOCS") == "1" and fmt == "webm-vp8"
     with live_server(ROOT / "avatars" if docs else bundles, max_sessions=2) as server:
         async def go() -> bytes:
             async with Browser() as browser:
-                await browser.call("Page.navigate", url=server.url + "/")
+                await browser.call("Page.navigate", url=server.url + "/" + query)
                 await browser.wait_for("window.avatarApp && avatarApp.framesDrawn > 5")
-                assert "rgba" in await browser.js("document.getElementById('format').textContent")
+                await browser.wait_for("avatarApp.sample() !== null")  # the video has a frame
+                shown = await browser.js("document.getElementById('format').textContent")
+                assert shown.startswith(fmt + " (")  # the page says which format it uses
                 await browser.js("""(() => { const b = document.getElementById('background');
                     b.value = '#2b4a6f'; b.dispatchEvent(new Event('input')); })()""")
                 await browser.wait_for("document.getElementById('map-img').naturalWidth > 0")
@@ -55,10 +48,10 @@ def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path):
                 await browser.wait_for("avatarApp.speaking !== null")
                 samples = []
                 for _ in range(6):
-                    samples.append(await browser.js(PIXELS))
+                    samples.append(await browser.js("avatarApp.sample()"))
                     await asyncio.sleep(0.15)
                 shot = await browser.call("Page.captureScreenshot", format="png")
-                rect = await browser.js("""(() => { const r = document.getElementById('avatar')
+                rect = await browser.js("""(() => { const r = document.getElementById('backdrop')
                     .getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; })()""")
                 await browser.wait_for("avatarApp.speaking === null", timeout_s=30)
                 assert len({s["sum"] for s in samples}) >= 4  # the face moves

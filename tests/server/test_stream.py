@@ -425,3 +425,32 @@ def test_the_sidecar_carries_what_each_frame_was_made_from(server):
         assert np.abs(again - sent).mean() < 1.0  # the sidecar's params made this frame
         checked += 1
     assert checked >= 3
+
+
+@pytest.mark.parametrize("fmt", ["webm-vp8", "webm-vp9"])
+def test_an_encoded_stream_is_one_webm_with_the_matte(server, fmt, tmp_path):
+    from avatar_runtime.media import read_video
+
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c, format=fmt)
+            async with connect(info) as ws:
+                ready = json.loads(await ws.recv())
+                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                     json={"text": "Hello there."})).json()
+                _, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
+            await wait_free(server)
+        return ready, said, frames
+
+    ready, said, frames = run(go())
+    assert ready["video_format"] == fmt
+    video = [(h, p) for h, p in frames if h["kind"] == 1]
+    assert {h["format"] for h, _ in video} == {2 if fmt == "webm-vp8" else 3}
+    assert sum(h["utterance_id"] == said["utterance_id"] for h, _ in video) in \
+        range(said["frames"] - 1, said["frames"] + 2)
+    path = tmp_path / "stream.webm"
+    path.write_bytes(b"".join(p for _, p in video))  # from the stream's first message on
+    clip = read_video(path)
+    assert len(clip.frames) >= len(video) - 2  # the muxer runs one frame behind
+    alpha = clip.frames[..., 3]
+    assert alpha[:, 0, 0].max() < 40 and alpha[:, 64, 64].min() > 200
