@@ -1,4 +1,4 @@
-"""Benchmark: the live WebM stream encoder (``avatar_runtime.encode``): bitrate against quality.
+"""Benchmark: the live stream encoders (``avatar_runtime.encode``): bitrate against quality.
 
     cd benchmarks && ../.venv/bin/python bench_stream_encode.py [--frames 100] [--bitrates ...]
 
@@ -25,11 +25,19 @@ from machine import machine_line
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from avatar_runtime.encode import STREAM_FORMATS, WebMStreamEncoder  # noqa: E402
+from avatar_runtime.encode import STREAM_FORMATS, LiveStreamEncoder, unpack_packed  # noqa: E402
 from avatar_runtime.media import read_video  # noqa: E402
 from avatar_runtime.session import render_offline  # noqa: E402
 
 SENTENCE = "Hello, I am your assistant. The weather in Lisbon is sunny today."
+
+
+def decode_packed(path: Path) -> np.ndarray:
+    """The frames of a packed H.264 stream, unpacked to RGBA."""
+    import av
+
+    with av.open(str(path)) as f:
+        return np.stack([unpack_packed(x.to_ndarray(format="rgb24")) for x in f.decode(video=0)])
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -55,16 +63,16 @@ def main() -> int:
     print(f"| raw rgba (baseline) | - | {w * h * 4 * 8 * 25 / 1000:.0f} | 0 | inf | inf |")
     for fmt in STREAM_FORMATS:
         for bitrate in args.bitrates:
-            enc = WebMStreamEncoder(fmt, (w, h), 25, bitrate=bitrate)
+            enc = LiveStreamEncoder(fmt, (w, h), 25, bitrate=bitrate)
             chunks, wall, cpu = [], time.perf_counter(), time.process_time()
             for f in frames:
                 chunks.append(enc.encode(f))
             chunks.append(enc.close())
             wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
             with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / "s.webm"
+                path = Path(tmp) / ("s.mp4" if enc.packed else "s.webm")
                 path.write_bytes(b"".join(chunks))
-                decoded = read_video(path).frames
+                decoded = decode_packed(path) if enc.packed else read_video(path).frames
             m = min(len(decoded), n)
             rgb = psnr(decoded[:m, ..., :3][fg[:m]], frames[:m, ..., :3][fg[:m]])
             alpha = psnr(decoded[:m, ..., 3], frames[:m, ..., 3])

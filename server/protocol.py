@@ -6,7 +6,7 @@ Binary messages (server -> client) are one 36-byte little-endian header and a pa
     0      4     magic b"AVTR"
     4      1     version (1)
     5      1     kind: 1 video, 2 audio
-    6      1     format: video 1 rgba, 2 webm-vp8, 3 webm-vp9; audio 1 pcm_s16le
+    6      1     format: video 1 rgba, 2 webm-vp8, 3 webm-vp9, 4 mp4-h264-packed; audio 1 pcm
     7      1     flags: bit 0 repeated (the slot repeats the previous image, rendering ran late)
     8      4     pts: uint32 frame slot at the stream's fps, counted from the first frame
     12     12    utterance id, ASCII; 12 zero bytes while idle
@@ -53,10 +53,13 @@ class VideoFormat(IntEnum):
     appended in order from the first message on, they are one valid WebM stream."""
     WEBM_VP9 = 3
     """The same with VP9."""
+    MP4_H264_PACKED = 4
+    """The same as fragmented MP4 (a fragment per frame) with H.264, which has no alpha: each
+    picture is twice ``width``, the colour on the left and the matte as grey on the right."""
 
 
 VIDEO_FORMATS = {"rgba": VideoFormat.RGBA, "webm-vp8": VideoFormat.WEBM_VP8,
-                 "webm-vp9": VideoFormat.WEBM_VP9}
+                 "webm-vp9": VideoFormat.WEBM_VP9, "mp4-h264-packed": VideoFormat.MP4_H264_PACKED}
 
 
 class AudioFormat(IntEnum):

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from avatar_runtime.encode import WebMStreamEncoder
+from avatar_runtime.encode import LiveStreamEncoder
 from avatar_runtime.errors import AvatarError
 from avatar_runtime.session import AudioChunk, Event, VideoFrame
 from server.auth import TokenBucket
@@ -145,10 +145,10 @@ class Connection:
         self._pts = 0
         self.playing: set[str] = set()
         """Utterances whose ``started`` the client got and whose end it has not yet."""
-        self.encoder: WebMStreamEncoder | None = None
+        self.encoder: LiveStreamEncoder | None = None
         self._encode_pool: ThreadPoolExecutor | None = None
         if session.video_format != "rgba":  # one encoder and one encode thread per connection
-            self.encoder = WebMStreamEncoder(session.video_format, session.avatar.engine.size,
+            self.encoder = LiveStreamEncoder(session.video_format, session.avatar.engine.size,
                                              session.avatar.engine.fps,
                                              bitrate=s.stream_bitrate)
             self._encode_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="encode")

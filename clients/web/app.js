@@ -46,15 +46,21 @@ async function api(method, path, body) {
 // Which video format to ask for: a live WebM (VP8/VP9 with alpha) through MediaSource when both
 // the server and this browser can, else raw RGBA drawn with putImageData. ?format=rgba (or
 // webm-vp8, webm-vp9) in the page's URL asks for one.
-const MIME = { "webm-vp8": 'video/webm; codecs="vp8"', "webm-vp9": 'video/webm; codecs="vp9"' };
+const MIME = { "webm-vp8": 'video/webm; codecs="vp8"', "webm-vp9": 'video/webm; codecs="vp9"',
+               "mp4-h264-packed": 'video/mp4; codecs="avc1.42C01E"' };
+const PREFERENCE = ["webm-vp8", "webm-vp9", "mp4-h264-packed"];
 
 function chooseFormat(offered) {
   offered = offered || ["rgba"];
-  const can = (f) => f === "rgba" || Boolean(window.MediaSource?.isTypeSupported?.(MIME[f]));
+  const gl = Boolean(document.createElement("canvas").getContext("webgl"));
+  const can = (f) => f === "rgba" || ((f !== "mp4-h264-packed" || gl)
+                                      && Boolean(window.MediaSource?.isTypeSupported?.(MIME[f])));
   const asked = new URLSearchParams(location.search).get("format");
   const pick = asked && offered.includes(asked) && can(asked) ? asked
-    : ["webm-vp8", "webm-vp9"].find((f) => offered.includes(f) && can(f)) || "rgba";
-  const how = pick === "rgba" ? "raw RGBA, canvas putImageData" : "MediaSource, <video> with alpha";
+    : PREFERENCE.find((f) => offered.includes(f) && can(f)) || "rgba";
+  const how = { rgba: "raw RGBA, canvas putImageData",
+                "mp4-h264-packed": "MediaSource H.264, matte unpacked in a WebGL shader" }[pick]
+    || "MediaSource, <video> with alpha";
   const decodable = offered.filter(can).join(", ");
   return { pick, note: `${pick} (${how}); this browser can play: ${decodable}` };
 }
@@ -74,7 +80,59 @@ function startMse(format) {
     feedMse();
   }, { once: true });
   $("avatar").hidden = true;
-  video.hidden = false;
+  const packed = format === "mp4-h264-packed";
+  video.hidden = packed;
+  $("packed").hidden = !packed;
+  if (packed) startUnpacking(video);
+}
+
+// H.264 has no alpha: each picture is the colour, then the matte as grey, side by side.
+const UNPACK = `precision mediump float; varying vec2 uv; uniform sampler2D picture;
+void main() {
+  vec3 colour = texture2D(picture, vec2(uv.x * 0.5, uv.y)).rgb;
+  float matte = texture2D(picture, vec2(0.5 + uv.x * 0.5, uv.y)).r;
+  gl_FragColor = vec4(colour, matte);
+}`;
+const QUAD = `attribute vec2 at; varying vec2 uv;
+void main() { uv = vec2((at.x + 1.0) * 0.5, (1.0 - at.y) * 0.5); gl_Position = vec4(at, 0, 1); }`;
+
+function startUnpacking(video) {
+  const canvas = $("packed");
+  const gl = canvas.getContext("webgl", { premultipliedAlpha: false, preserveDrawingBuffer: true });
+  const shader = (type, text) => {
+    const s = gl.createShader(type);
+    gl.shaderSource(s, text);
+    gl.compileShader(s);
+    return s;
+  };
+  const program = gl.createProgram();
+  gl.attachShader(program, shader(gl.VERTEX_SHADER, QUAD));
+  gl.attachShader(program, shader(gl.FRAGMENT_SHADER, UNPACK));
+  gl.linkProgram(program);
+  gl.useProgram(program);
+  gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
+  gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+  const at = gl.getAttribLocation(program, "at");
+  gl.enableVertexAttribArray(at);
+  gl.vertexAttribPointer(at, 2, gl.FLOAT, false, 0, 0);
+  gl.bindTexture(gl.TEXTURE_2D, gl.createTexture());
+  for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.LINEAR], [gl.TEXTURE_MAG_FILTER, gl.LINEAR],
+                        [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) {
+    gl.texParameteri(gl.TEXTURE_2D, k, v);
+  }
+  const draw = () => {
+    if (video.readyState >= 2) {
+      if (canvas.width !== video.videoWidth / 2) {
+        canvas.width = video.videoWidth / 2;
+        canvas.height = video.videoHeight;
+        gl.viewport(0, 0, canvas.width, canvas.height);
+      }
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGB, gl.RGB, gl.UNSIGNED_BYTE, video);
+      gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
+    }
+    if (!$("packed").hidden) requestAnimationFrame(draw);
+  };
+  requestAnimationFrame(draw);
 }
 
 function feedMse() {
@@ -101,9 +159,15 @@ function keepLive() {
 
 // The pixels shown now (for tests): a checksum and the alpha at the corner and the centre.
 app.sample = () => {
-  const video = $("video"), canvas = $("avatar");
+  const video = $("video"), canvas = $("avatar"), packed = $("packed");
   let source = canvas;
-  if (!video.hidden) {
+  if (!packed.hidden) {
+    if (video.readyState < 2) return null;
+    source = document.createElement("canvas");
+    source.width = packed.width;
+    source.height = packed.height;
+    source.getContext("2d").drawImage(packed, 0, 0);
+  } else if (!video.hidden) {
     source = document.createElement("canvas");
     source.width = video.videoWidth;
     source.height = video.videoHeight;
@@ -129,7 +193,7 @@ async function connect() {
   show("format", note);
   app.session = await api("POST", "/v1/sessions", { avatar: app.avatar.id, format: pick });
   if (pick !== "rgba") startMse(pick);
-  else { $("video").hidden = true; $("avatar").hidden = false; }
+  else { $("video").hidden = true; $("packed").hidden = true; $("avatar").hidden = false; }
   const ws = new WebSocket(app.session.stream_url,
                            ["avatar.v1", `avatar.ticket.${app.session.ticket}`]);
   ws.binaryType = "arraybuffer";

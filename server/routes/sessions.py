@@ -25,9 +25,10 @@ class CreateSession(BaseModel):
 
     avatar: Annotated[str, Field(min_length=1, max_length=64)] | None = None
     """The avatar id (GET /v1/avatars); default: the server's default avatar."""
-    format: Literal["rgba", "webm-vp8", "webm-vp9"] = "rgba"
-    """Video payload of the stream: raw RGBA with the matte in A, or a live WebM stream (VP8 or
-    VP9 with alpha) for a MediaSource (docs/protocol.md)."""
+    format: Literal["rgba", "webm-vp8", "webm-vp9", "mp4-h264-packed"] = "rgba"
+    """Video payload of the stream: raw RGBA with the matte in A, or a live stream for a
+    MediaSource: WebM (VP8 or VP9 with alpha) or fragmented MP4 (H.264, the matte packed beside
+    the colour); docs/protocol.md."""
     style: Style | None = None
     """The style the session starts in; default: the avatar's default preset."""
     tts: bool = False

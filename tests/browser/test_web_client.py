@@ -24,7 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SENTENCE = "Hello, I am your assistant. How can I help you today?"
 @pytest.mark.browser
 @pytest.mark.slow
-@pytest.mark.parametrize(("query", "fmt"), [("", "webm-vp8"), ("?format=rgba", "rgba")])
+@pytest.mark.parametrize(("query", "fmt"), [("", "webm-vp8"), ("?format=rgba", "rgba"),
+                                           ("?format=mp4-h264-packed", "mp4-h264-packed")])
 def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path, query, fmt):
     docs = os.environ.get("AVATAR_UPDATE_DOCS") == "1" and fmt == "webm-vp8"
     with live_server(ROOT / "avatars" if docs else bundles, max_sessions=2) as server:

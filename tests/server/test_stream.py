@@ -427,8 +427,12 @@ def test_the_sidecar_carries_what_each_frame_was_made_from(server):
     assert checked >= 3
 
 
-@pytest.mark.parametrize("fmt", ["webm-vp8", "webm-vp9"])
-def test_an_encoded_stream_is_one_webm_with_the_matte(server, fmt, tmp_path):
+@pytest.mark.parametrize("fmt", ["webm-vp8", "webm-vp9", "mp4-h264-packed"])
+def test_an_encoded_stream_is_one_file_with_the_matte(server, fmt, tmp_path):
+    import av
+    import numpy as np
+
+    from avatar_runtime.encode import unpack_packed
     from avatar_runtime.media import read_video
 
     async def go():
@@ -445,12 +449,19 @@ def test_an_encoded_stream_is_one_webm_with_the_matte(server, fmt, tmp_path):
     ready, said, frames = run(go())
     assert ready["video_format"] == fmt
     video = [(h, p) for h, p in frames if h["kind"] == 1]
-    assert {h["format"] for h, _ in video} == {2 if fmt == "webm-vp8" else 3}
+    assert {h["format"] for h, _ in video} == {{"webm-vp8": 2, "webm-vp9": 3}.get(fmt, 4)}
+    assert {(h["width"], h["height"]) for h, _ in video} == {(128, 128)}
     assert sum(h["utterance_id"] == said["utterance_id"] for h, _ in video) in \
         range(said["frames"] - 1, said["frames"] + 2)
-    path = tmp_path / "stream.webm"
+    path = tmp_path / ("stream.mp4" if fmt.startswith("mp4") else "stream.webm")
     path.write_bytes(b"".join(p for _, p in video))  # from the stream's first message on
-    clip = read_video(path)
-    assert len(clip.frames) >= len(video) - 2  # the muxer runs one frame behind
-    alpha = clip.frames[..., 3]
+    if fmt.startswith("mp4"):
+        with av.open(str(path)) as f:
+            pictures = [x.to_ndarray(format="rgb24") for x in f.decode(video=0)]
+        assert pictures[0].shape == (128, 256, 3)  # colour | matte
+        frames = np.stack([unpack_packed(p) for p in pictures])
+    else:
+        frames = read_video(path).frames
+    assert len(frames) >= len(video) - 2  # the muxer runs one frame behind
+    alpha = frames[..., 3]
     assert alpha[:, 0, 0].max() < 40 and alpha[:, 64, 64].min() > 200
