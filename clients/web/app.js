@@ -273,10 +273,17 @@ function playAudio(samples, rate) {
   const source = ctx.createBufferSource();
   source.buffer = buffer;
   source.connect(ctx.destination);
-  // chunks play back to back; a small lead keeps them gapless, the frame shows as it comes
-  const start = Math.max(ctx.currentTime + 0.02, app.nextAudioTime);
+  // chunks play back to back; a small lead keeps them gapless; on a MediaSource path the picture
+  // shows later than it arrives (the buffer, one frame in the muxer), so the speech waits as long
+  const start = Math.max(ctx.currentTime + 0.02 + videoLag(), app.nextAudioTime);
   source.start(start);
   app.nextAudioTime = start + buffer.duration;
+}
+
+function videoLag() {
+  const video = $("video"), b = video.buffered;
+  if (app.format === "rgba" || !b.length) return 0;
+  return Math.max(0, b.end(b.length - 1) - video.currentTime) + 1 / app.fps;
 }
 
 function onClose(event) {
