@@ -182,8 +182,9 @@ class Connection:
             raise
         finally:
             self.queue.clear()
-            if self._encode_pool is not None:
-                self._encode_pool.shutdown(wait=False, cancel_futures=True)
+            if self._encode_pool is not None:  # the encoder closes after any encode in flight
+                self._encode_pool.submit(self.encoder.close)
+                self._encode_pool.shutdown(wait=False)
             await self.state.manager.free(self.session, outcome)
             self.state.metrics.session_free.observe(time.perf_counter() - freed_from)
             self.done.set()
