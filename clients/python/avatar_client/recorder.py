@@ -13,7 +13,7 @@ from pathlib import Path
 
 import av
 
-from clients.python.avatar_client.wire import Packet
+from clients.python.avatar_client.wire import RGBA, Packet
 
 OPUS_RATE = 48_000
 
@@ -38,6 +38,15 @@ class Recorder:
         self._out = self._video = self._audio = self._resample = self._png = self._wav = None
 
     def add(self, packet: Packet) -> None:
+        """Record one packet (raw RGBA video or PCM audio).
+
+        Raises:
+            ValueError: an encoded video packet (a webm/mp4 stream's bytes: write those to a
+                file as they come instead).
+        """
+        if packet.is_video and packet.format != RGBA:
+            raise ValueError("the Recorder takes raw RGBA frames; an encoded stream's payloads "
+                             "are already a file when written out in order")
         if self._first_pts is None:
             if not packet.is_video:
                 return  # audio before the first frame has nothing to line up with
