@@ -117,7 +117,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_runtime_commands(sub)
     for ep in sorted(entry_points(group=ENTRY_POINTS), key=lambda e: e.name):
-        ep.load()(sub)
+        try:
+            register = ep.load()
+        except ModuleNotFoundError as exc:
+            # the plugin's own package is not installed (the server image has no training or
+            # exporters): its commands are simply absent; any other missing module is an error
+            if exc.name == ep.module.split(".")[0]:
+                continue
+            raise
+        register(sub)
     return parser
 
 

@@ -88,3 +88,20 @@ def test_bench_markdown_table() -> None:
     table = markdown(result)
     assert "| single-stream fps (unpaced) | 28.0 | 5.0 |" in table
     assert "| refine ms/frame | 24.0 | 24.0 |" in table and "40.0%" in table
+
+
+def test_commands_of_packages_not_installed_are_absent(monkeypatch):
+    """The server image has no training package: ``avatar`` still works, without its commands;
+    a plugin whose own import is broken still fails loudly."""
+    from importlib.metadata import EntryPoint
+
+    import avatar_runtime.cli as cli
+
+    missing = EntryPoint("ghost", "ghost_package.cli:register", cli.ENTRY_POINTS)
+    broken = EntryPoint("broken", "server.cli_that_does_not_exist:register", cli.ENTRY_POINTS)
+    monkeypatch.setattr(cli, "entry_points", lambda group: [missing])
+    parser = cli.build_parser()
+    assert "render" in parser.format_help()
+    monkeypatch.setattr(cli, "entry_points", lambda group: [broken])
+    with pytest.raises(ModuleNotFoundError):
+        cli.build_parser()
