@@ -17,6 +17,12 @@ def register(sub) -> None:  # noqa: ANN001 (argparse subparsers)
                    "(default: avatars/)")
     p.add_argument("--profile", choices=("cpu", "paper"), help="runtime profile (default cpu)")
     p.set_defaults(func=_serve)
+    p = sub.add_parser("drain", help="drain a running server and wait for its sessions to end "
+                       "(a Kubernetes preStop hook)")
+    p.add_argument("--url", default="http://127.0.0.1:8000")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="seconds to wait (default: AVATAR_DRAIN_TIMEOUT_S + 5)")
+    p.set_defaults(func=_drain)
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -36,4 +42,39 @@ def _serve(args: argparse.Namespace) -> int:
         raise AvatarError(f"bad settings: {str(first['msg']).removeprefix('Value error, ')}") \
             from None
     serve(settings)
+    return 0
+
+
+def _drain(args: argparse.Namespace) -> int:
+    """POST /admin/drain (with the first of ``AVATAR_API_KEYS``), then wait until the server
+    holds no session or the time is up; the server itself closes them with 1012 at its drain
+    timeout."""
+    import json
+    import os
+    import time
+    import urllib.request
+
+    from avatar_runtime.errors import AvatarError
+
+    keys = json.loads(os.environ.get("AVATAR_API_KEYS") or "[]")
+    headers = {"Authorization": f"Bearer {keys[0]}"} if keys else {}
+    timeout = args.timeout
+    if timeout is None:
+        timeout = float(os.environ.get("AVATAR_DRAIN_TIMEOUT_S") or 30.0) + 5.0
+    try:
+        request = urllib.request.Request(f"{args.url}/admin/drain", method="POST",
+                                         headers=headers)
+        with urllib.request.urlopen(request, timeout=5):
+            pass
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with urllib.request.urlopen(f"{args.url}/metrics", timeout=5) as r:
+                metrics = r.read().decode()
+            held = next((float(line.split()[1]) for line in metrics.splitlines()
+                         if line.startswith("active_sessions ")), 0.0)
+            if held == 0:
+                return 0
+            time.sleep(0.5)
+    except OSError as exc:
+        raise AvatarError(f"cannot drain {args.url}: {exc}") from None
     return 0

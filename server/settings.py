@@ -58,6 +58,10 @@ class Settings(BaseSettings):
     """Interface to listen on; anything but loopback needs ``api_keys``."""
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     """TCP port (0: any free port)."""
+    public_url: str | None = None
+    """The URL clients reach *this* server at (``https://host/pods/avatar-0``); the session's
+    ``stream_url`` and ``session_url`` are built on it, so every call about a session reaches
+    the replica that holds it (docs/deploy.md). None: the URL of the request."""
     bundles: Path = Field(default_factory=default_bundles)
     """A directory of avatar bundles: each sub-directory with a manifest.json is one avatar, its
     directory name the avatar id."""
@@ -133,6 +137,11 @@ class Settings(BaseSettings):
                              "AVATAR_ENV=production")
         if self.max_sessions_per_key > self.max_sessions:
             self.max_sessions_per_key = self.max_sessions
+        if self.public_url is not None and (not self.public_url.startswith(("http://",
+                                                                             "https://"))
+                                            or self.public_url.endswith("/")):
+            raise ValueError(f"public_url {self.public_url!r} must be http(s)://host[/path] "
+                             "without a trailing slash")
         for origin in self.allowed_origins:
             if origin == "*" or "://" not in origin or origin.endswith("/"):
                 raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] "

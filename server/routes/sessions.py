@@ -44,6 +44,9 @@ class SessionCreated(BaseModel):
     session_id: str
     stream_url: str
     """``ws(s)://`` URL of the stream; open it with the ticket within ``expires_in_s``."""
+    session_url: str
+    """``http(s)://`` URL of the session (``/say``, ``/interrupt``, ``/style``, DELETE) on the
+    replica that holds it."""
     ticket: str
     """Single use, for this session only: the subprotocol ``avatar.ticket.<ticket>`` (with
     ``avatar.v1``) or ``?ticket=``."""
@@ -87,11 +90,12 @@ async def create(state: State, key: Key, body: CreateSession, request: Request) 
     avatar = avatars.get(body.avatar or avatars.default_id or "default")
     session, ticket = state.manager.create(key, avatar, style=body.style, tts=body.tts,
                                            sidecar=body.sidecar, video_format=body.format)
-    base = str(request.base_url).rstrip("/")
+    base = state.settings.public_url or str(request.base_url).rstrip("/")
     ws_base = "wss" + base[5:] if base.startswith("https") else "ws" + base[4:]
     w, h = avatar.engine.size
     return SessionCreated(session_id=session.id, ticket=ticket,
                           stream_url=f"{ws_base}/v1/sessions/{session.id}/stream",
+                          session_url=f"{base}/v1/sessions/{session.id}",
                           expires_in_s=state.settings.ticket_ttl_s, avatar=avatar.id,
                           fps=avatar.engine.fps, width=w, height=h, format=body.format)
 

@@ -255,3 +255,20 @@ def test_session_creations_per_minute_are_limited_per_key(bundles):
         assert "in 60 s" in err["message"] and 0 < int(third.headers["Retry-After"]) <= 60
         other = c.post("/v1/sessions", json={}, headers=auth(KEY_B))  # keys are apart
         assert other.status_code == 201
+
+
+def test_a_public_url_addresses_the_replica_that_holds_the_session(bundles):
+    settings = make_settings(bundles, public_url="https://avatars.example/pods/avatar-2")
+    with TestClient(create_app(settings)) as c:
+        s = c.post("/v1/sessions", json={}).json()
+        assert s["stream_url"] == \
+            f"wss://avatars.example/pods/avatar-2/v1/sessions/{s['session_id']}/stream"
+        assert s["session_url"] == \
+            f"https://avatars.example/pods/avatar-2/v1/sessions/{s['session_id']}"
+    with TestClient(create_app(make_settings(bundles))) as c:
+        s = c.post("/v1/sessions", json={}).json()
+        assert s["session_url"] == f"http://testserver/v1/sessions/{s['session_id']}"
+    import pydantic
+
+    with pytest.raises(pydantic.ValidationError, match="public_url"):
+        make_settings(bundles, public_url="avatars.example/")

@@ -193,3 +193,22 @@ def test_a_huge_chunked_body_is_refused_without_buffering_it(bundles):
             pass  # the server answered and closed while the client was still sending
         assert server.metric("process_resident_bytes") - rss0 < 10 * 2**20
         assert httpx.get(f"{server.url}/livez").status_code == 200
+
+
+def test_avatar_drain_drains_and_waits(bundles):
+    from avatar_runtime.cli import main
+
+    with live_server(bundles, drain_timeout_s=0.5) as server:
+        async def go():
+            async with httpx.AsyncClient(base_url=server.url) as c:
+                info = await new_session(c)
+                async with connect(info) as ws:
+                    await read_until(ws, "ready")
+                    code = await asyncio.to_thread(main, ["drain", "--url", server.url])
+                    texts, _ = await read_until(ws, "error")
+                    return code, texts[-1]
+
+        code, last = run(go())
+        assert code == 0 and last["code"] == "server_draining"
+        assert httpx.get(f"{server.url}/readyz").json()["error"]["code"] == "draining"
+        assert not server.state.manager.sessions
