@@ -1,8 +1,8 @@
-"""Rewrite the settings table of docs/server.md from the ``Settings`` model.
+"""Rewrite the settings table of docs/server.md and docs/deploy.md from the ``Settings`` model.
 
     .venv/bin/python scripts/settings_reference.py [--check]
 
-``--check`` only says whether the page is current (exit 1 if not); tests/server/test_docs.py
+``--check`` only says whether the pages are current (exit 1 if not); tests/server/test_docs.py
 runs the same comparison, so a stale table fails ``make test``.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-PAGE = ROOT / "docs" / "server.md"
+PAGES = (ROOT / "docs" / "server.md", ROOT / "docs" / "deploy.md")
 BEGIN, END = "<!-- settings:begin -->\n", "<!-- settings:end -->"
 
 
@@ -26,14 +26,20 @@ def render(page: str) -> str:
 
 
 def main() -> int:
-    page = PAGE.read_text()
-    new = render(page)
+    stale = []
+    for path in PAGES:
+        page = path.read_text()
+        new = render(page)
+        if new == page:
+            continue
+        stale.append(path.relative_to(ROOT))
+        if "--check" not in sys.argv[1:]:
+            path.write_text(new)
     if "--check" in sys.argv[1:]:
-        current = new == page
-        print("docs/server.md settings table is " + ("current" if current else "stale"))
-        return 0 if current else 1
-    PAGE.write_text(new)
-    print(f"wrote the settings table of {PAGE.relative_to(ROOT)}")
+        print(f"stale: {', '.join(map(str, stale))}" if stale else "the settings tables are "
+              "current")
+        return 1 if stale else 0
+    print(f"wrote the settings table of {', '.join(map(str, stale)) or 'nothing (current)'}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""docs/server.md's settings table is the one the ``Settings`` model generates."""
+"""The settings tables of docs/server.md and docs/deploy.md are what ``Settings`` generates."""
 
 from __future__ import annotations
 
@@ -13,10 +13,11 @@ def test_settings_reference_is_current():
                                                   ROOT / "scripts" / "settings_reference.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    page = module.PAGE.read_text()
-    assert module.render(page) == page, ("docs/server.md is stale: run "
-                                         ".venv/bin/python scripts/settings_reference.py")
     from server.settings import Settings
 
-    for name in Settings.model_fields:
-        assert f"`AVATAR_{name.upper()}`" in page
+    for path in module.PAGES:
+        page = path.read_text()
+        assert module.render(page) == page, (f"{path.name} is stale: run "
+                                             ".venv/bin/python scripts/settings_reference.py")
+        for name in Settings.model_fields:
+            assert f"`AVATAR_{name.upper()}`" in page
