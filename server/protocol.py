@@ -26,11 +26,12 @@ from enum import IntEnum
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from avatar_runtime.session import Utterance
 from avatar_runtime.session.session import parse_model
 from avatar_runtime.session.utterance import Style
+from avatar_runtime.text.visemes import VISEMES, to_azure, to_polly
 
 MAGIC = b"AVTR"
 VERSION = 1
@@ -114,7 +115,7 @@ def pack(kind: Kind, fmt: int, pts: int, utterance_id: str | None, payload: byte
                                                                                            b"\0")
     head = HEADER.pack(MAGIC, VERSION, kind, fmt, flags, pts & 0xFFFFFFFF, uid, width, height,
                        sample_rate_hz, len(payload))
-    return head + bytes(payload)
+    return b"".join((head, payload))  # one copy of the frame
 
 
 def pack_video(pts: int, utterance_id: str | None, rgba: np.ndarray, *, repeated: bool) -> bytes:
@@ -141,8 +142,6 @@ def sidecar_message(pts: int, utterance_id: str | None, viseme: int, params: np.
                     *, repeated: bool) -> dict[str, Any]:
     """The ``frame`` message of a session with the sidecar: what video frame ``pts`` was made
     from, for a client that drives its own avatar (params to 6 decimals)."""
-    from avatar_runtime.text.visemes import VISEMES, to_azure, to_polly
-
     return {"type": "frame", "pts": pts, "utterance_id": utterance_id, "repeated": repeated,
             "viseme": {"id": viseme, "ovr": VISEMES[viseme], "azure": to_azure(viseme),
                        "polly": to_polly(viseme)},
@@ -209,8 +208,9 @@ _MODELS: dict[str, type[BaseModel]] = {"interrupt": Interrupt, "set_style": SetS
                                        "ping": Ping}
 
 
-def parse_client(text: str) -> ClientMessage:
-    """One client text message.
+def parse_client(text: str, *, tts: bool = False) -> ClientMessage:
+    """One client text message; a ``say`` of text without its own ``tts`` takes ``tts`` (the
+    session's).
 
     Raises:
         StreamClose: 1008 for anything that is not a JSON object with a known ``type``.
@@ -227,6 +227,8 @@ def parse_client(text: str) -> ClientMessage:
     kind = data["type"]
     if kind == "say":
         rest = {k: v for k, v in data.items() if k not in ("type", "request_id")}
+        if tts and "text" in rest and "tts" not in rest:
+            rest["tts"] = True
         request_id = data.get("request_id")
         if request_id is not None and (not isinstance(request_id, str) or len(request_id) > 64):
             raise ValueError("request_id must be a string of at most 64 characters")
@@ -237,9 +239,4 @@ def parse_client(text: str) -> ClientMessage:
         raise StreamClose(CloseCode.POLICY, "unknown_type",
                           f"unknown message type {kind[:40]!r}; known: say, interrupt, "
                           "set_style, ping")
-    try:
-        return model.model_validate(data)  # type: ignore[return-value]
-    except ValidationError as exc:
-        first = exc.errors(include_url=False, include_input=False)[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        raise ValueError(f"bad {kind} message at {loc}: {first['msg']}") from None
+    return parse_model(model, data, f"{kind} message")  # ParameterError is a ValueError

@@ -48,7 +48,6 @@ class ServerSession:
         self.connection: Connection | None = None
         self.last_activity = time.monotonic()
         self.freed = False
-        self.created = time.time()
         self.started = time.monotonic()
 
     def touch(self) -> None:

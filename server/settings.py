@@ -135,8 +135,6 @@ class Settings(BaseSettings):
         if self.faults and self.env == "production":
             raise ValueError("AVATAR_FAULTS is a debug switch and is refused with "
                              "AVATAR_ENV=production")
-        if self.max_sessions_per_key > self.max_sessions:
-            self.max_sessions_per_key = self.max_sessions
         if self.public_url is not None and (not self.public_url.startswith(("http://",
                                                                              "https://"))
                                             or self.public_url.endswith("/")):

@@ -252,7 +252,7 @@ class Connection:
                                   "second")
             self.session.touch()
             try:
-                await self._handle(parse_client(_with_session_tts(text, self.session.tts)))
+                await self._handle(parse_client(text, tts=self.session.tts))
             except (ValueError, AvatarError) as exc:
                 self._control({"type": "error", "code": "invalid_request",
                                "message": str(exc)[:500]})
@@ -359,21 +359,6 @@ class Connection:
             self._control({"type": "stats", "pts": self._pts, "frames_sent": self.frames_sent,
                            "frames_dropped": self.frames_dropped, "repeated": runtime.repeated,
                            "queue_depth": len(self.queue)})
-
-
-def _with_session_tts(text: str, tts: bool) -> str:
-    """A ``say`` without its own ``tts`` takes the session's (a cheap pre-parse)."""
-    if not tts or '"say"' not in text:
-        return text
-    try:
-        data = json.loads(text)
-    except (json.JSONDecodeError, RecursionError):
-        return text
-    if isinstance(data, dict) and data.get("type") == "say" and "text" in data \
-            and "tts" not in data:
-        data["tts"] = True
-        return json.dumps(data)
-    return text
 
 
 def _outcome(close: StreamClose) -> str:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import socket
 import threading
 
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 from avatar_runtime.media import read_png_sequence, read_video
 from clients.python.avatar_client import AvatarClient, StreamClosed
 from clients.python.avatar_client.cli import main
-from tests.server.conftest import LiveServer, live_server, make_settings
+from tests.server.conftest import LiveServer, free_port, live_server, make_settings
 
 
 @pytest.fixture(scope="module")
@@ -66,14 +65,8 @@ def test_errors_are_one_line(server, capsys, tmp_path):
     assert "cannot reach" in capsys.readouterr().err
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_reconnect_after_a_server_restart(bundles):
-    port = _free_port()
+    port = free_port()
     first = LiveServer(make_settings(bundles, port=port, drain_timeout_s=0))
     first.__enter__()
     second: list[LiveServer] = []

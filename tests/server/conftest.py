@@ -136,5 +136,14 @@ async def read_until(ws, kind: str, *, utterance_id: str | None = None,  # noqa:
                 return texts, binaries
 
 
+def free_port() -> int:
+    """A TCP port nothing listens on now (for a server that must keep its port)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def run(coro):  # noqa: ANN001, ANN201
     return asyncio.run(coro)

@@ -7,7 +7,6 @@ import asyncio
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.server.conftest import connect, live_server, new_session, read_until, run
+from tests.server.conftest import connect, free_port, live_server, new_session, read_until, run
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -109,12 +108,6 @@ def test_a_blocked_loop_shows_in_the_lag_metric(bundles):
         assert httpx.get(f"{server.url}/debug/sessions").json() == {"sessions": []}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _serve(env: dict[str, str], *args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "avatar_runtime.cli", "serve", *args],
                             cwd=ROOT, env=os.environ | env, stdout=subprocess.PIPE,
@@ -123,7 +116,7 @@ def _serve(env: dict[str, str], *args: str) -> subprocess.Popen:
 
 @pytest.mark.slow
 def test_avatar_serve_drains_on_sigterm_and_exits_0(bundles):
-    port = _free_port()
+    port = free_port()
     proc = _serve({"AVATAR_DRAIN_TIMEOUT_S": "5"}, "--bundles", str(bundles), "--port",
                   str(port))
     url = f"http://127.0.0.1:{port}"

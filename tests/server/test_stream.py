@@ -50,6 +50,20 @@ async def open_session(client: httpx.AsyncClient, **body) -> dict:
     return info
 
 
+async def say_once(server, text: str, **options) -> tuple[dict, dict, list[dict], list]:  # noqa: ANN001
+    """A session with ``options`` says ``text``: (ready, say reply, text and binary messages
+    until the utterance ended); the session is freed afterwards."""
+    async with session(server) as c:
+        info = await open_session(c, **options)
+        async with connect(info) as ws:
+            ready = json.loads(await ws.recv())
+            said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                 json={"text": text})).json()
+            texts, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
+        await wait_free(server)
+    return ready, said, texts, frames
+
+
 async def wait_free(server, timeout_s: float = 3.0) -> float:
     """Seconds until no session is left."""
     t0 = time.perf_counter()
@@ -122,21 +136,12 @@ def test_happy_path_frames_equal_duration_then_ended(server):
 
 
 def test_tts_audio_arrives_with_the_frames(server):
-    async def go():
-        async with session(server) as c:
-            info = await open_session(c, tts=True)
-            async with connect(info) as ws:
-                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
-                                     json={"text": "Good morning."})).json()
-                _, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
-                audio = [(h, p) for h, p in frames if h["kind"] == 2]
-                assert audio and all(h["utterance_id"] == said["utterance_id"] for h, _ in audio)
-                assert audio[0][0]["sample_rate_hz"] > 8000
-                samples = sum(len(p) // 2 for _, p in audio)
-                assert samples > 0.3 * audio[0][0]["sample_rate_hz"]
-            await wait_free(server)
-
-    run(go())
+    _, said, _, frames = run(say_once(server, "Good morning.", tts=True))
+    audio = [(h, p) for h, p in frames if h["kind"] == 2]
+    assert audio and all(h["utterance_id"] == said["utterance_id"] for h, _ in audio)
+    assert audio[0][0]["sample_rate_hz"] > 8000
+    samples = sum(len(p) // 2 for _, p in audio)
+    assert samples > 0.3 * audio[0][0]["sample_rate_hz"]
 
 
 @pytest.mark.parametrize("how", ["close", "abort"])
@@ -190,6 +195,7 @@ def test_interrupt_stops_the_utterance(server):
 def test_slow_consumer_is_dropped_or_closed_and_others_keep_going(server):
     async def go():
         async with session(server) as c:
+            dropped = server.metric("frames_dropped_total")
             slow_info, fast_info = await open_session(c), await open_session(c)
             slow = await connect(slow_info, max_queue=1)
             async with connect(fast_info) as fast:
@@ -203,7 +209,7 @@ def test_slow_consumer_is_dropped_or_closed_and_others_keep_going(server):
                     counts += isinstance(m, bytes)
                 assert counts >= 100  # 25 fps for 5 s, minus start-up
                 code, texts = await close_code(slow)
-                assert code == 1013 or server.metric("frames_dropped_total") > 0
+                assert code == 1013 or server.metric("frames_dropped_total") > dropped
                 if code == 1013:
                     assert texts[-1]["type"] == "error" and texts[-1]["code"] == "slow_consumer"
                 m = await fast.recv()  # still streaming
@@ -391,18 +397,7 @@ def test_say_interrupt_100_times_leaks_nothing(bundles):
 def test_the_sidecar_carries_what_each_frame_was_made_from(server):
     import numpy as np
 
-    async def go():
-        async with session(server) as c:
-            info = await open_session(c, sidecar=True)
-            async with connect(info) as ws:
-                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
-                                     json={"text": "Hello there."})).json()
-                uid = said["utterance_id"]
-                texts, frames = await read_until(ws, "ended", utterance_id=uid)
-            await wait_free(server)
-        return said, texts, frames
-
-    said, texts, frames = run(go())
+    _, said, texts, frames = run(say_once(server, "Hello there.", sidecar=True))
     uid = said["utterance_id"]
     side = {t["pts"]: t for t in texts if t["type"] == "frame"}
     video = {h["pts"]: p for h, p in frames if h["kind"] == 1}
@@ -435,18 +430,7 @@ def test_an_encoded_stream_is_one_file_with_the_matte(server, fmt, tmp_path):
     from avatar_runtime.encode import unpack_packed
     from avatar_runtime.media import read_video
 
-    async def go():
-        async with session(server) as c:
-            info = await open_session(c, format=fmt)
-            async with connect(info) as ws:
-                ready = json.loads(await ws.recv())
-                said = (await c.post(f"/v1/sessions/{info['session_id']}/say",
-                                     json={"text": "Hello there."})).json()
-                _, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
-            await wait_free(server)
-        return ready, said, frames
-
-    ready, said, frames = run(go())
+    ready, said, _, frames = run(say_once(server, "Hello there.", format=fmt))
     assert ready["video_format"] == fmt
     video = [(h, p) for h, p in frames if h["kind"] == 1]
     assert {h["format"] for h, _ in video} == {{"webm-vp8": 2, "webm-vp9": 3}.get(fmt, 4)}
