@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-HEAVY_ROLES = frozenset({"renderer_unet"})
+HEAVY_ROLES = frozenset({"renderer_unet", "renderer_unet_light"})
 """Component roles that get the profile's full ``ort_threads`` (``Profile.for_role``)."""
 
 

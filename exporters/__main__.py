@@ -16,6 +16,9 @@
   (5 levels, 64 filters, factor 4; the same graph as the trained one, random weights) for the
   reference path of ``avatar bench``: its speed is the paper U-Net's, its pictures mean nothing.
 
+* ``python -m exporters tier --bundle DIR --artifacts artifacts/renderer_light`` adds the light
+  quality tier's refiner to an existing bundle (``exporters/tiers.py``).
+
 * ``python -m exporters tiny-bundle --out DIR [--size 128]`` writes the tiny test bundle
   (``exporters/tiny_bundle.py``): untrained tiny-preset models through the same bundle writer,
   for server and client tests that check mechanics.
@@ -98,6 +101,15 @@ def _reference_unet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tier(args: argparse.Namespace) -> int:
+    from exporters.tiers import add_light_tier
+
+    report = add_light_tier(args.bundle, args.artifacts)
+    print(f"{report['path']}: {report['bytes'] / 1e6:.1f} MB, parity max abs error "
+          f"{report['parity']:.2e}; evaluation {report['evaluation']}")
+    return 0
+
+
 def _tiny_bundle(args: argparse.Namespace) -> int:
     from exporters.tiny_bundle import build_tiny_bundle
 
@@ -135,6 +147,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/reference/renderer_unet_paper.onnx"))
     p.add_argument("--size", type=int, default=256, help="parity-check size (default 256)")
     p.set_defaults(func=_reference_unet)
+    p = sub.add_parser("tier", help="add the light quality tier's refiner to a bundle")
+    p.add_argument("--bundle", default="avatars/default", help="the bundle directory")
+    p.add_argument("--artifacts", default="artifacts/renderer_light",
+                   help="the tier's renderer artifact (avatar distill-renderer)")
+    p.set_defaults(func=_tier)
     p = sub.add_parser("tiny-bundle", help="the tiny test bundle: untrained tiny-preset models, "
                        "exported and proved like a real one (for tests of mechanics)")
     p.add_argument("--out", type=Path, required=True)

@@ -42,6 +42,8 @@ class BundleSources:
         face: region -> trained ``FaceVAE`` (``mouth``, ``eyes``); ``face_meta`` their metas.
         animation: the animation models (``training.animation_infer``); ``animation_meta``.
         renderer: the trained ``NeuralRenderer``; ``renderer_meta``.
+        renderer_light: the lighter quality tier (``training/distill_renderer.py``) or None;
+            ``renderer_light_meta``.
         params: the face model's per-frame parameters (motion bank and style-map windows).
         presets: name -> {"z_style", "point_2d", "description"}.
         head, atlas: the head model and its (H, W, 4) uint8 atlas.
@@ -65,12 +67,16 @@ class BundleSources:
     size: int
     default_style: str | None = None
     metrics: dict[str, Any] = field(default_factory=dict)
+    renderer_light: Any = None
+    renderer_light_meta: dict = field(default_factory=dict)
 
 
 def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "artifacts/animation",
                  renderer: str | Path = "artifacts/renderer", *, size: int | None = None,
-                 background: str | Path | None = None) -> BundleSources:
-    """The committed artifacts of the default avatar, as ``BundleSources``.
+                 background: str | Path | None = None,
+                 renderer_light: str | Path | None = "artifacts/renderer_light") -> BundleSources:
+    """The committed artifacts of the default avatar, as ``BundleSources`` (with the light
+    quality tier when ``renderer_light`` holds one).
 
     The head is the synthetic actor's (``training.head.build``); ``background`` is a plate PNG
     for a real capture, else the synthetic rig's frontal plate of the cpu dataset (seed 2026).
@@ -88,6 +94,9 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
         face_models[region], face_meta[region] = load_face_model(face, region)
     anim, anim_meta = load_animation_models(animation, "animation")
     net, net_meta = load_renderer(renderer, "renderer")
+    light, light_meta = (load_renderer(renderer_light, "renderer")
+                         if renderer_light is not None
+                         and (Path(renderer_light) / "renderer.json").is_file() else (None, {}))
     size = size or int(net_meta.get("size", 256))
     head, atlas, _ = build_head()
     front, camera = frontal_camera(size)
@@ -102,7 +111,8 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
         face=face_models, face_meta=face_meta, animation=anim, animation_meta=anim_meta,
         renderer=net, renderer_meta=net_meta, params=load_params(Path(face) / "params.npz"),
         presets=presets, head=head, atlas=atlas, background=plate, camera=camera,
-        size=size, default_style="neutral" if "neutral" in presets else None, metrics=metrics)
+        size=size, default_style="neutral" if "neutral" in presets else None, metrics=metrics,
+        renderer_light=light, renderer_light_meta=light_meta)
 
 
 def _export_models(src: BundleSources, models_dir: Path) -> dict[str, float]:
@@ -123,6 +133,11 @@ def _export_models(src: BundleSources, models_dir: Path) -> dict[str, float]:
     path, report = export_renderer(src.renderer, models_dir, size=src.size,
                                    meta=src.renderer_meta)
     parity[path.stem] = report.max_abs_error
+    if src.renderer_light is not None:
+        role = Role.RENDERER_UNET_LIGHT.value
+        path, report = export_renderer(src.renderer_light, models_dir, size=src.size,
+                                       meta=src.renderer_light_meta, name=f"{role}.onnx")
+        parity[role] = report.max_abs_error
     return parity
 
 
@@ -143,7 +158,13 @@ def _style_map(src: BundleSources, path: Path) -> dict[str, Any]:
     return {"image": path.name, "extent": extent, "box": box}
 
 
-def _file_entry(root: Path, path: Path) -> dict[str, Any]:
+def component_entry(path: Path, role: Role) -> dict[str, Any]:
+    """The manifest's component entry of an exported model."""
+    inputs, outputs = tensor_specs(path)
+    return {"path": f"models/{role.value}.onnx", "inputs": inputs, "outputs": outputs}
+
+
+def file_entry(root: Path, path: Path) -> dict[str, Any]:
     data = path.read_bytes()
     return {"path": path.relative_to(root).as_posix(), "sha256": hashlib.sha256(data).hexdigest(),
             "size": len(data)}
@@ -188,13 +209,13 @@ def write_bundle(src: BundleSources, out: str | Path, *, name: str = "default",
     components = {}
     for role in Role:
         path = stage / "models" / f"{role.value}.onnx"
-        inputs, outputs = tensor_specs(path)
-        components[role.value] = {"path": f"models/{role.value}.onnx", "inputs": inputs,
-                                  "outputs": outputs}
+        if role == Role.RENDERER_UNET_LIGHT and not path.is_file():
+            continue  # the one optional component
+        components[role.value] = component_entry(path, role)
     rect = lambda r: dict(zip(("u0", "v0", "u1", "v1"), r.as_tuple(), strict=True))  # noqa: E731
     manifest = {
         "schema_version": 1, "name": name, "fps": 25, "output_size": [src.size, src.size],
-        "viseme_set": "ovr15", "files": [_file_entry(stage, p) for p in files],
+        "viseme_set": "ovr15", "files": [file_entry(stage, p) for p in files],
         "components": components,
         "head": {"mesh": "head/mesh.npz", "atlas": "textures/atlas.png",
                  "mouth_rect": rect(src.head.mouth_rect), "eyes_rect": rect(src.head.eyes_rect)},

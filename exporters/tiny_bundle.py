@@ -16,6 +16,7 @@ this: never ship it as an avatar.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +104,9 @@ def tiny_sources(size: int = 128, seed: int = 0) -> BundleSources:
     front, camera = frontal_camera(size)
     raster = _raster(takes["take1"][::25], face, head, atlas, camera, size)
     fit_loss = fit_passthrough(renderer, raster)
+    light_cfg = replace(net_cfg, levels=2, space_to_depth=2)  # a second tier, for tier tests
+    light = NeuralRenderer(**to_dict(light_cfg))
+    fit_passthrough(light, raster, steps=FIT_STEPS // 2)
     note: dict[str, Any] = {"tiny_test_bundle": "untrained tiny-preset models and random face "
                                                 "parameters; for tests of mechanics only",
                             "renderer_passthrough_loss": round(fit_loss, 4)}
@@ -113,7 +117,9 @@ def tiny_sources(size: int = 128, seed: int = 0) -> BundleSources:
                                           "data_hash": "untrained-tiny"},
         params=params, presets=presets, head=head, atlas=atlas,
         background=background_plate(front, size, seed), camera=camera, size=size,
-        default_style="neutral", metrics=note)
+        default_style="neutral", metrics=note, renderer_light=light,
+        renderer_light_meta={"config": {"net": to_dict(light_cfg)},
+                             "data_hash": "untrained-tiny"})
 
 
 def _raster(x: np.ndarray, face, head, atlas, camera, size: int) -> np.ndarray:

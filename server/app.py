@@ -65,6 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics.watch_loop(asyncio.get_running_loop())
         state.manager.start()
         await state.avatars.load()
+        state.manager.max_sessions = state.avatars.max_sessions()
+        metrics.observe_capacity(state.avatars.loaded.values(), state.manager.max_sessions)
         if state.avatars.loaded and settings.port:
             log.info("ready: %s; API docs at http://%s:%d/docs", ", ".join(state.avatars.loaded),
                      settings.host, settings.port)

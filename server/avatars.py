@@ -2,9 +2,11 @@
 
 A sub-directory of ``Settings.bundles`` with a ``manifest.json`` is one avatar; its directory
 name is the avatar id (a bundle directory itself may be given, then it is the only avatar).
-Loading runs the runtime's full verification (checksums, paths, ONNX policy) and one warm-up
-render, off the event loop. A bundle that fails is reported by ``/readyz`` with its reason and is
-not served; the others are. Readiness needs at least one avatar.
+Loading runs the runtime's full verification (checksums, paths, ONNX policy), one warm-up
+render and the calibration (``avatar_runtime.session.capacity``: the quality tier this machine
+holds in real time and how many sessions), off the event loop. The choice is logged and
+exported (``/readyz``, ``/metrics``). A bundle that fails is reported by ``/readyz`` with its
+reason and is not served; the others are. Readiness needs at least one avatar.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from avatar_runtime.errors import AvatarError
 from avatar_runtime.session import Engine
+from avatar_runtime.session.capacity import Capacity, calibrate
 from server.errors import NotFound, Unavailable
 from server.metrics import Metrics
 from server.protocol import VIDEO_FORMATS
@@ -37,6 +40,7 @@ class Avatar:
     path: Path
     engine: Engine
     warmup_ms: float
+    capacity: Capacity
 
     def summary(self, *, brief: bool = False) -> dict[str, Any]:
         m = self.engine.manifest
@@ -45,7 +49,7 @@ class Avatar:
         out: dict[str, Any] = {"id": self.id, "name": m.name, "fps": m.fps,
                                "width": self.engine.size[0], "height": self.engine.size[1],
                                "default_style": self.engine.default_style, "styles": styles,
-                               "formats": list(VIDEO_FORMATS)}
+                               "formats": list(VIDEO_FORMATS), "tier": self.engine.tier}
         if brief:
             return out
         sm = m.style_map
@@ -91,12 +95,28 @@ def load_avatar(path: Path, settings: Settings, metrics: Metrics) -> Avatar:
         frames = engine.render(np.zeros((1, 518), np.float32))
         if frames.shape[-1] != 4:
             raise AvatarError(f"warm-up of {path.name} gave frames of shape {frames.shape}")
+        warmup_ms = (time.perf_counter() - t0) * 1e3
+        capacity = calibrate_avatar(engine, settings)
+        log.info("avatar %s: %s", path.name, capacity.describe())
+        if not capacity.realtime:
+            log.warning("avatar %s cannot be served in real time on this machine: %s",
+                        path.name, capacity.describe())
         engine.times.reset()
         engine.times.listeners.append(metrics.observe_stage)
-        return Avatar(path.name, path, engine, (time.perf_counter() - t0) * 1e3)
+        return Avatar(path.name, path, engine, warmup_ms, capacity)
     except BaseException:
         engine.close()
         raise
+
+
+def calibrate_avatar(engine: Engine, settings: Settings) -> Capacity:
+    """Measure the tiers and set the engine's; a forced ``settings.tier`` is measured alone."""
+    tiers = None if settings.tier == "auto" else [settings.tier]
+    if tiers and settings.tier not in engine.refiners:
+        raise AvatarError(f"AVATAR_TIER={settings.tier} but this bundle has the tiers "
+                          f"{', '.join(engine.refiners)}")
+    return calibrate(engine, seconds=settings.calibrate_s, duty=settings.capacity_duty,
+                     tiers=tiers)
 
 
 class Avatars:
@@ -139,6 +159,18 @@ class Avatars:
             known = ", ".join(sorted(self.loaded)) or "none"
             raise NotFound(f"no avatar {avatar_id[:64]!r}; this server has: {known}")
         return avatar
+
+    def max_sessions(self) -> int:
+        """The session limit in force: the setting, or (``auto``) what the most expensive
+        avatar's calibration holds; 1 before any avatar is loaded."""
+        calibrated = min((a.capacity.max_sessions for a in self.loaded.values()), default=1)
+        if self.settings.max_sessions == "auto":
+            return calibrated
+        if self.loaded and self.settings.max_sessions > calibrated:
+            log.warning("AVATAR_MAX_SESSIONS=%d exceeds the %d sessions this machine was "
+                        "measured to hold at %.0f%% speaking duty", self.settings.max_sessions,
+                        calibrated, 100 * self.settings.capacity_duty)
+        return self.settings.max_sessions
 
     @property
     def default_id(self) -> str | None:

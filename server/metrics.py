@@ -14,6 +14,11 @@ dashboards, the HPA (ops) and the reliability tests read::
     session_free_seconds            histogram disconnect -> the session's resources freed
     event_loop_lag_seconds          gauge     worst lateness of the loop's 0.25 s ticker, last 10 s
     bundle_load_failures_total      counter
+    capacity_sessions               gauge     the session limit in force (calibrated or set)
+    capacity_realtime_streams{avatar}  gauge  speaking streams the chosen tier holds in real time
+    quality_tier{avatar,tier}       gauge     1 for the tier each avatar renders in, 0 for others
+    tier_fps{avatar,tier}           gauge     frames per second each tier measured at start-up
+    render_headroom                 gauge     1 - the busiest render worker's busy share, last 2 s
     http_requests_total{status}     counter
 """
 
@@ -62,12 +67,32 @@ class Metrics:
                                        registry=r)
         self.http_requests = Counter("http_requests_total", "HTTP responses by status",
                                      ["status"], registry=r)
+        self.capacity_sessions = Gauge("capacity_sessions", "Session limit in force",
+                                       registry=r)
+        self.realtime_streams = Gauge("capacity_realtime_streams",
+                                      "Speaking streams held in real time", ["avatar"],
+                                      registry=r)
+        self.tier = Gauge("quality_tier", "The quality tier rendered (1) per avatar",
+                          ["avatar", "tier"], registry=r)
+        self.tier_fps = Gauge("tier_fps", "Frames per second measured per tier at start-up",
+                              ["avatar", "tier"], registry=r)
         self._process = _ProcessCollector()
         r.register(self._process)
 
     def watch_loop(self, loop) -> None:  # noqa: ANN001
         """Count ``loop``'s tasks in ``asyncio_tasks`` (set by the app's lifespan)."""
         self._process.loop = loop
+
+    def observe_capacity(self, avatars, max_sessions: int) -> None:  # noqa: ANN001
+        """Export each avatar's calibration and the session limit."""
+        self.capacity_sessions.set(max_sessions)
+        for a in avatars:
+            self.realtime_streams.labels(a.id).set(a.capacity.realtime_streams)
+            for cost in a.capacity.costs:
+                self.tier.labels(a.id, cost.tier).set(1 if cost.tier == a.capacity.tier else 0)
+                self.tier_fps.labels(a.id, cost.tier).set(round(cost.fps, 2))
+            if self._process.scheduler is None:
+                self._process.scheduler = a.engine.scheduler
 
     def observe_stage(self, stage: str, ms: float, frames: int) -> None:
         """``StageTimes`` listener: one batch of ``frames`` took ``ms`` in ``stage``."""
@@ -82,6 +107,7 @@ class _ProcessCollector:
     """RSS, open fds, asyncio tasks and threads of this process, read at scrape time."""
 
     loop = None
+    scheduler = None
 
     def collect(self):  # noqa: ANN201 (prometheus collector protocol)
         import asyncio
@@ -107,3 +133,6 @@ class _ProcessCollector:
                                  ("asyncio_tasks", "Tasks of the event loop", tasks),
                                  ("process_threads", "Threads", threading.active_count())):
             yield GaugeMetricFamily(name, doc, value=value)
+        if self.scheduler is not None:
+            yield GaugeMetricFamily("render_headroom", "1 - the busiest render worker's busy "
+                                    "share over the last 2 s", value=self.scheduler.headroom)

@@ -78,13 +78,15 @@ class SessionManager:
         self.draining = False
         self._sweeper: asyncio.Task | None = None
         self._freeing: set[asyncio.Task] = set()
+        self.max_sessions = settings.max_sessions if isinstance(settings.max_sessions, int) else 1
+        """The session limit in force (the app sets it from the calibration once loaded)."""
 
     def start(self) -> None:
         self._sweeper = asyncio.get_running_loop().create_task(self._sweep())
 
     @property
     def headroom(self) -> int:
-        return self.settings.max_sessions - len(self.sessions)
+        return self.max_sessions - len(self.sessions)
 
     def admit(self, key: str) -> None:
         """Raise the 503/429 a new session from ``key`` would get now; count it otherwise."""
@@ -92,7 +94,7 @@ class SessionManager:
             raise Unavailable("the server is draining; try another replica",
                               code="draining", retry_after_s=RETRY_AFTER_S)
         if self.headroom <= 0:
-            raise Unavailable(f"the server is at its limit of {self.settings.max_sessions} "
+            raise Unavailable(f"the server is at its limit of {self.max_sessions} "
                               "sessions", code="at_capacity", retry_after_s=RETRY_AFTER_S)
         mine = sum(1 for s in self.sessions.values() if s.key == key)
         if mine >= self.settings.max_sessions_per_key:

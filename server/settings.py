@@ -13,7 +13,7 @@ from __future__ import annotations
 import ipaddress
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -71,10 +71,18 @@ class Settings(BaseSettings):
     """Runtime profile: ``cpu`` (onnxruntime CPU) or ``paper`` (CUDA, onnxruntime-gpu)."""
     allow_cpu_fallback: bool = False
     """Let the ``paper`` profile run on the CPU when CUDA is missing (slow; for trying it out)."""
-    max_sessions: Annotated[int, Field(ge=1, le=1024)] = 1
-    """Sessions at once across all keys. Each renders 25 fps whether it speaks or idles; on two
-    cores one 256 px cpu-profile stream stays real time and a second makes both run late
-    (``make bench-server``, docs/server.md), so the default is one: raise it with the cores."""
+    max_sessions: Annotated[int, Field(ge=1, le=1024)] | Literal["auto"] = "auto"
+    """Sessions at once across all keys. ``auto``: what the start-up calibration measured this
+    machine holds at ``capacity_duty`` (docs/performance.md); a number overrides it (a warning
+    is logged when it exceeds the calibrated capacity)."""
+    capacity_duty: Annotated[float, Field(gt=0, le=1)] = 0.3
+    """The share of time a session is assumed to speak when ``max_sessions`` is ``auto`` (1.0:
+    every session may speak at once and still be real time)."""
+    tier: Literal["auto", "full", "light"] = "auto"
+    """The renderer's quality tier: ``auto`` picks the best one that holds 25 fps on this
+    machine (logged, and exported by ``/readyz`` and ``/metrics``); a name forces that tier."""
+    calibrate_s: Annotated[float, Field(gt=0, le=60)] = 2.0
+    """Seconds the start-up calibration renders, split over the tiers."""
     max_sessions_per_key: Annotated[int, Field(ge=1, le=1024)] = 2
     """Sessions one API key may hold at once (429 beyond)."""
     sessions_per_minute_per_key: Annotated[int, Field(ge=1, le=100_000)] = 10
@@ -150,6 +158,15 @@ class Settings(BaseSettings):
         return [k.get_secret_value() for k in self.api_keys]
 
 
+def _kind_name(annotation: Any) -> str:
+    """``int`` for ``Annotated[int, ...]``, the quoted values of a ``Literal``."""
+    if get_origin(annotation) is Literal:
+        return " or ".join(f"`{v}`" for v in get_args(annotation))
+    if get_origin(annotation) is Annotated:
+        annotation = get_args(annotation)[0]
+    return getattr(annotation, "__name__", str(annotation))
+
+
 def settings_reference() -> str:
     """The Markdown table of every setting (docs/server.md embeds it; a test keeps it current)."""
     rows = ["| variable | type | default | what |", "|---|---|---|---|"]
@@ -161,6 +178,9 @@ def settings_reference() -> str:
             default = f"`{json.dumps(info.default)}`" if info.default is not None else "none"
         if get_origin(info.annotation) is Literal:
             kind = " or ".join(f"`{a}`" for a in get_args(info.annotation))
+        elif get_origin(info.annotation) is Union and any(
+                get_origin(a) is Literal for a in get_args(info.annotation)):
+            kind = " or ".join(_kind_name(a) for a in get_args(info.annotation))
         else:
             kind = getattr(info.annotation, "__name__", None) or str(info.annotation)
             kind = {"list": "JSON list"}.get(kind, kind).replace("|", "or")

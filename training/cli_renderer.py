@@ -6,7 +6,9 @@
   trains (or resumes) a renderer run; the ablations are the paper's Fig. 8 changes;
 * ``avatar renderer-info`` prints each preset's parameters and GFLOP per frame;
 * ``avatar renderer-artifacts --run RUN --ablation NAME=RUN ...`` evaluates the runs and writes
-  ``artifacts/renderer`` (weights, scores, figures).
+  ``artifacts/renderer`` (weights, scores, figures);
+* ``avatar distill-renderer --out RUN`` trains the lighter quality tier from the bundle's full
+  renderer and writes ``artifacts/renderer_light`` (``training/distill_renderer.py``).
 """
 
 from __future__ import annotations
@@ -69,6 +71,31 @@ def _renderer_artifacts(args: argparse.Namespace) -> int:
     return 0
 
 
+def _distill_renderer(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from training.distill_renderer import distill, evaluate, render_pairs, save_artifact
+
+    cache = Path(args.out) / "pairs.npz"
+    if cache.is_file():
+        data = dict(np.load(cache))
+    else:
+        data = render_pairs(args.bundle, Path(args.face) / "params.npz")
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, **data)
+    print(f"{len(data['train_raster'])} training and {len(data['val_raster'])} held-out frames")
+    model = distill(data, args.out, steps=args.steps, report=lambda line: print(line, flush=True))
+    metrics = evaluate(model, data)
+    data_hash = str(np.load(Path(args.face) / "params.npz")["data_hash"])
+    save_artifact(model, args.artifacts, metrics, data_hash=data_hash)
+    print(json.dumps(metrics))
+    print(f"wrote {args.artifacts}")
+    return 0
+
+
 def add_renderer_commands(sub) -> None:
     """Register the renderer's subcommands on the ``avatar`` parser's subparsers."""
     p = sub.add_parser("render-pairs", help="render I_orig of every captured frame (renderer "
@@ -109,3 +136,12 @@ def add_renderer_commands(sub) -> None:
     p.add_argument("--out", default="artifacts/renderer", help="artifact folder")
     p.add_argument("--docs", help="also write the figures and loss curves here")
     p.set_defaults(func=_renderer_artifacts)
+    p = sub.add_parser("distill-renderer",
+                       help="train the light quality tier from the bundle's renderer (resumes)")
+    p.add_argument("--bundle", default="avatars/default", help="the bundle to learn from")
+    p.add_argument("--face", default="artifacts/face", help="face artifacts (their params.npz)")
+    p.add_argument("--out", required=True, help="run directory (its pairs are cached there)")
+    p.add_argument("--steps", type=int, default=3000, help="optimizer steps (default 3000)")
+    p.add_argument("--artifacts", default="artifacts/renderer_light",
+                   help="where the fp16 tier goes (artifacts/renderer_light)")
+    p.set_defaults(func=_distill_renderer)

@@ -296,6 +296,9 @@ class RendererNetConfig:
     beta weighting (the net predicts the foreground colour itself)."""
     border_sigma: float = 1.0
     """Gaussian sigma in pixels of the smoothing of I_orig at the head's border."""
+    space_to_depth: int = 1
+    """1, or the block size of the pixel unshuffle before the first level (``UNet``): the
+    lighter quality tiers (docs/performance.md)."""
 
 
 @dataclass(frozen=True)

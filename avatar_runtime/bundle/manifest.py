@@ -142,6 +142,8 @@ class Role(StrEnum):
     POSE_PRIOR_DECODER = "pose_prior_decoder"
     STYLE_DECODER_2D = "style_decoder_2d"
     RENDERER_UNET = "renderer_unet"
+    RENDERER_UNET_LIGHT = "renderer_unet_light"
+    """Optional: the lighter quality tier's refiner (``Engine.TIERS``), same contract."""
 
 
 class Dims(BaseModel):

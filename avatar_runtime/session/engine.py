@@ -1,18 +1,22 @@
 """``Engine``: one bundle loaded for one profile, shared by every session of a process.
 
-It owns what must exist once per process (STYLE.md): the ONNX sessions, the one GL thread, the
-text frontend and the TTS engine, and two compute workers that every session's frames go
-through in turn, a two-stage pipeline:
+It owns what must exist once per bundle (STYLE.md): the ONNX sessions, the one GL thread, the
+text frontend, the TTS engine and the idle loops (``avatar_runtime.session.idle``). A frame is
+two stages:
 
 * ``prepare(params)``: the face decoders (one ORT thread each: they are no faster on two) and the
-  rasterizer, on the *prepare* worker;
-* ``refine(raster)``: the neural renderer (the profile's threads), on the *refine* worker.
+  rasterizer;
+* ``refine(raster)``: the neural renderer of the engine's quality *tier* (the profile's threads).
 
-``submit(params)`` chains the two, so frame k+1 is decoded and rasterized while frame k is
-refined: on two cores that raises the cpu profile from about 20 frames per second (the stages one
-after another) to 26 (docs/performance.md). More workers would only oversubscribe the cores.
-``render(params)`` is the same, synchronous: (N, 518) animation parameters -> (N, H, W, 4) uint8
-RGBA with the matte. ``z_style(style)`` turns a preset, vector or 2-D point into a ``z_style``.
+``submit(params, deadline)`` runs them on the process's ``FrameScheduler`` (two workers shared by
+every engine and session, earliest deadline first), so frame k+1 is decoded and rasterized while
+frame k is refined. ``render(params)`` is the same, synchronous: (N, 518) animation parameters
+-> (N, H, W, 4) uint8 RGBA with the matte. ``z_style(style)`` turns a preset, vector or 2-D
+point into a ``z_style``.
+
+Tiers: ``full`` is the bundle's ``renderer_unet``; a bundle may also carry lighter refiners
+(``renderer_unet_light``: the ``light`` tier). ``TIERS`` orders them best first;
+``avatar_runtime.session.capacity.calibrate`` measures them at start-up and sets ``tier``.
 """
 
 from __future__ import annotations
@@ -21,8 +25,9 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,10 +40,14 @@ from avatar_runtime.errors import ParameterError
 from avatar_runtime.profiles import Profile, resolve_profile
 from avatar_runtime.render.raster import RasterThread
 from avatar_runtime.render.refine import Refiner
+from avatar_runtime.session.idle import IdleLoops
+from avatar_runtime.session.scheduler import FrameScheduler, acquire_shared, release_shared
 from avatar_runtime.session.utterance import StyleValue
 from avatar_runtime.text.frontend import TextFrontend
 
 MOUTH, EYES, POSE = slice(0, 256), slice(256, 512), slice(512, 518)
+TIERS: dict[str, Role] = {"full": Role.RENDERER_UNET, "light": Role.RENDERER_UNET_LIGHT}
+"""Quality tiers, best first, and the bundle role of each one's refiner."""
 
 
 class StageTimes:
@@ -85,6 +94,8 @@ class Engine:
         size: frame width and height in pixels; default: the profile's (``cpu`` 256, ``paper``
             512). The models are fully convolutional; a bundle made for another size (e.g. the
             128 px tiny test bundle) is best run at its ``output_size``.
+        scheduler: the render workers; default: the process's shared ``FrameScheduler``.
+        tier: the quality tier to start in (default ``full``; ``calibrate`` may change it).
 
     Raises:
         BundleError: the bundle or one of its files does not verify.
@@ -93,8 +104,14 @@ class Engine:
 
     def __init__(self, bundle: Bundle | str | Path, profile: Profile | str = "cpu", *,
                  allow_cpu_fallback: bool = False, tts: TTSEngine | None = None,
-                 renderer: str | Path | None = None, size: int | None = None) -> None:
+                 renderer: str | Path | None = None, size: int | None = None,
+                 scheduler: FrameScheduler | None = None, tier: str = "full") -> None:
         self.profile = resolve_profile(profile, allow_cpu_fallback=allow_cpu_fallback)
+        self._owns_scheduler = scheduler is None
+        self.scheduler = scheduler
+        self.refiners: dict[str, Refiner] = {}
+        self.capacity: Any = None
+        """The last calibration (``avatar_runtime.session.capacity.Capacity``), or None."""
         self._owns_bundle = not isinstance(bundle, Bundle)
         self.bundle = load_bundle(bundle, self.profile) if self._owns_bundle else bundle
         self.times = StageTimes()
@@ -106,9 +123,24 @@ class Engine:
         self.size = (size or self.profile.size,) * 2
         try:
             self._load(renderer)
+            self.tier = tier
         except BaseException:
             self.close()
             raise
+
+    @property
+    def tier(self) -> str:
+        """The quality tier frames are refined in (a key of ``refiners``)."""
+        return self._tier
+
+    @tier.setter
+    def tier(self, name: str) -> None:
+        if name not in self.refiners:
+            raise ParameterError(f"this avatar has no {name!r} quality tier; it has: "
+                                 f"{', '.join(self.refiners)}")
+        if getattr(self, "_tier", name) != name:
+            self.idle.clear()  # loops were drawn by the other tier's refiner
+        self._tier = name
 
     def _load(self, renderer: str | Path | None) -> None:
         b, p = self.bundle, self.profile
@@ -121,21 +153,28 @@ class Engine:
         self.eyes = model(Role.FACE_EYES_DECODER)
         self.style_2d = model(Role.STYLE_DECODER_2D)
         if renderer is None:
-            self.refiner = Refiner(model(Role.RENDERER_UNET))
+            for name, role in TIERS.items():
+                if role in b.manifest.components:
+                    self.refiners[name] = Refiner(model(role))
         else:
             from avatar_runtime.bundle.onnx_model import OnnxModel
 
-            self.refiner = Refiner(OnnxModel(renderer, profile=p.for_role(Role.RENDERER_UNET),
-                                             label=Path(renderer).name))
+            self.refiners["full"] = Refiner(OnnxModel(
+                renderer, profile=p.for_role(Role.RENDERER_UNET), label=Path(renderer).name))
+        self.refiner = self.refiners["full"]
         self.motion = (None if b.manifest.motion_bank is None else
                        MotionBank.load(b.path_of(b.manifest.motion_bank), self.animator.fields))
-        if self.size[0] % self.refiner.size_multiple:
-            raise ParameterError(f"the renderer takes sizes that are multiples of "
-                                 f"{self.refiner.size_multiple} px, not {self.size[0]}")
+        for name, refiner in list(self.refiners.items()):
+            if self.size[0] % refiner.size_multiple:
+                if name == "full":
+                    raise ParameterError(f"the renderer takes sizes that are multiples of "
+                                         f"{refiner.size_multiple} px, not {self.size[0]}")
+                del self.refiners[name]  # a lighter tier that cannot run at this size
         self.raster = RasterThread.from_bundle(b, self.size)
         self.frontend = TextFrontend(fps=self.fps)
-        self._prepare_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="prepare")
-        self._refine_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="refine")
+        if self.scheduler is None:
+            self.scheduler = acquire_shared(max(1, p.batch))
+        self.idle = IdleLoops(self)
         styles = b.manifest.styles
         self.default_style = b.manifest.default_style or next(iter(styles), None)
 
@@ -182,10 +221,12 @@ class Engine:
         """
         return self.refine(self.prepare(params))
 
-    def submit(self, params: np.ndarray) -> Future[np.ndarray]:
-        """``render(params)`` through the two workers; returns its future."""
-        prepared = self._prepare_pool.submit(self.prepare, params)
-        return self._refine_pool.submit(lambda: self.refine(prepared.result()))
+    def submit(self, params: np.ndarray, deadline: float | None = None) -> Future[np.ndarray]:
+        """``render(params)`` on the scheduler by ``deadline`` (``time.monotonic`` seconds;
+        None: now); returns its future."""
+        assert self.scheduler is not None
+        when = time.monotonic() if deadline is None else deadline
+        return self.scheduler.submit(params, (self.prepare, self.refine), when, key=self)
 
     def prepare(self, params: np.ndarray) -> np.ndarray:
         """(N, 518) parameters -> (N, H, W, 4) uint8 raster frames (I_orig + binary mask)."""
@@ -209,15 +250,18 @@ class Engine:
     def refine(self, raster: np.ndarray) -> np.ndarray:
         """(N, H, W, 4) uint8 raster frames -> refined RGBA with the matte."""
         t0 = time.perf_counter()
-        rgba = self.refiner(raster)
+        rgba = self.refiners[self._tier](raster)
         self.times.add("refine", (time.perf_counter() - t0) * 1e3, len(raster))
         return rgba
 
     def close(self) -> None:
-        """Stop the workers and the GL thread; close the bundle if this engine loaded it."""
-        for pool in (getattr(self, "_prepare_pool", None), getattr(self, "_refine_pool", None)):
-            if pool is not None:
-                pool.shutdown(wait=True)
+        """Release the scheduler and stop the GL thread; close the bundle if this engine
+        loaded it."""
+        if getattr(self, "idle", None) is not None:
+            self.idle.clear()
+        if self.scheduler is not None and self._owns_scheduler:
+            release_shared(self.scheduler)
+            self.scheduler = None
         if self.raster is not None:
             self.raster.close()
             self.raster = None

@@ -7,8 +7,10 @@
 
 One producer task per session runs the frame loop: the ``Track`` says what each frame shows, the
 engine renders it on the process's two compute workers (never on the event loop; two batches in
-flight, ``PIPELINE_DEPTH``), and the frame is released at its slot on a 25 fps clock driven by
-pts: never early. When rendering runs late the slots already past repeat the last image
+flight, ``PIPELINE_DEPTH``; each frame's deadline is its slot, and the ``FrameScheduler`` serves
+the earliest deadline of all sessions first), and the frame is released at its slot on a 25 fps
+clock driven by pts: never early. Idle frames whose image the style's idle loop already holds
+are not rendered at all. When rendering runs late the slots already past repeat the last image
 (``VideoFrame.repeated``) while the animation and the audio move on, so the stream never drifts
 behind the clock. ``realtime=False`` drops the clock: frames
 come as fast as they render and the reader is waited for.
@@ -93,7 +95,7 @@ class AvatarSession:
             raise
         seed = int(np.random.default_rng().integers(2**31)) if seed is None else seed
         self.track = Track(self.engine.animator, styles[-1], motion=self.engine.motion,
-                           seed=seed, fps=self.engine.fps)
+                           seed=seed, fps=self.engine.fps, loops=self.engine.idle)
         self.realtime = realtime
         self.max_duration_s = max_duration_s
         self.fps = self.engine.fps
@@ -110,6 +112,8 @@ class AvatarSession:
         self.error: BaseException | None = None
         self.repeated = 0
         """Slots that repeated the previous image because rendering ran late."""
+        self.cached = 0
+        """Frames shown from the style's idle loop, not rendered."""
         self.ttff_ms: list[float] = []
         """say() -> first frame of each utterance, in ms."""
         self.clock_start: float | None = None
@@ -195,6 +199,12 @@ class AvatarSession:
         if self.error is not None:
             raise self.error
 
+    async def video(self) -> AsyncIterator[VideoFrame]:
+        """Only the video frames of ``frames()``."""
+        async for item in self.frames():
+            if isinstance(item, VideoFrame):
+                yield item
+
     def _start(self) -> None:
         if self._task is None and not self._closed:
             self._queue = FrameQueue(self._max_video, self.max_backlog)
@@ -207,7 +217,8 @@ class AvatarSession:
         engine, period = self.engine, 1.0 / self.fps
         batch = max(1, engine.profile.batch)
         start = self.clock_start = loop.time()
-        pending: deque[tuple[list[TrackFrame], asyncio.Future | None]] = deque()
+        # per batch: the render's future, its images (idle loop frames) or None (repeat)
+        pending: deque[tuple[list[TrackFrame], asyncio.Future | np.ndarray | None]] = deque()
         last: np.ndarray | None = None
         try:
             while not self._closed:
@@ -222,10 +233,16 @@ class AvatarSession:
                         continue
                     # off the loop: every 25 frames this runs the animation net (~3 ms)
                     frames = await asyncio.to_thread(self.track.advance, batch)
+                    if all(tf.image is not None for tf in frames):
+                        self.cached += len(frames)
+                        pending.append((frames, np.stack([tf.image for tf in frames])))
+                        continue
                     params = np.stack([tf.params for tf in frames])
-                    pending.append((frames, asyncio.wrap_future(engine.submit(params))))
-                frames, future = pending.popleft()
-                images = None if future is None else await future
+                    deadline = start + frames[0].index * period if self.realtime else None
+                    pending.append((frames, asyncio.wrap_future(engine.submit(params, deadline))))
+                frames, source = pending.popleft()
+                images = source if source is None or isinstance(source, np.ndarray) \
+                    else await source
                 for i, tf in enumerate(frames):
                     if self.realtime:
                         delay = start + tf.index * period - loop.time()

@@ -6,7 +6,10 @@ clock. The timeline is a chain of segments:
 * an *utterance* segment plays its ``Clip`` (visemes, keyframed styles, replayed motion) for
   exactly its frames, then the next queued utterance starts, or idle;
 * an *idle* segment is a long stretch of silence in the current style, with the motion bank's
-  blinks and head motion (``IDLE_FRAMES``; a new one follows when it runs out).
+  blinks and head motion (``IDLE_FRAMES``; a new one follows when it runs out). Given the
+  engine's ``IdleLoops``, idle plays the style's shared loop from the session's own phase, and
+  its frames carry the loop's cached image (``TrackFrame.image``) once it is rendered, except
+  while a blend runs: then the frame is a mix that must be rendered.
 
 At every switch the new segment is blended in over ``BLEND_FRAMES`` with a smoothstep: from the
 old segment as it goes on when that is idle (so speech starts with the eyes and head still
@@ -20,6 +23,7 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -107,6 +111,8 @@ class TrackFrame:
     """Their sample rate."""
     events: list[tuple[str, str]] = field(default_factory=list)
     """(kind, utterance id) that happen at this frame: started, ended, interrupted."""
+    image: np.ndarray | None = None
+    """The frame's image when it is already rendered (an idle loop's), else None."""
 
 
 class Track:
@@ -117,14 +123,15 @@ class Track:
         z_style: the style idle starts in.
         motion: the motion bank, or None (the head then moves only as the net predicts).
         seed: seeds the motion chain.
+        loops: the engine's ``IdleLoops`` (None: idle is animated and rendered per session).
 
     It starts idle; ``play_now`` starts an utterance at once instead, with no blend (an offline
     render).
     """
 
     def __init__(self, animator: Animator, z_style: np.ndarray, *, motion: MotionBank | None,
-                 seed: int = 0, fps: int = 25) -> None:
-        self.animator, self.motion, self.fps = animator, motion, fps
+                 seed: int = 0, fps: int = 25, loops: Any = None) -> None:
+        self.animator, self.motion, self.fps, self.loops = animator, motion, fps, loops
         self.rng = np.random.default_rng(seed)
         self.style = np.asarray(z_style, np.float32)
         self.cursor = 0
@@ -146,6 +153,10 @@ class Track:
         return Clip(np.asarray(visemes, np.int64), np.asarray(styles, np.float32), weights, motion)
 
     def _idle(self, start: int) -> Segment:
+        loop = None if self.loops is None else self.loops.get(self.style)
+        if loop is not None:
+            return Segment("idle", loop.clip(int(self.rng.integers(len(loop.params))),
+                                             IDLE_FRAMES), start)
         clip = self.clip(np.full(IDLE_FRAMES, SIL, np.int64), self.style[None], [0.0])
         return Segment("idle", clip, start)
 
@@ -231,6 +242,7 @@ class Track:
                 local = f - cur.start
                 value = cur.clip.frame(self.animator, local)
                 k = f - self.blend_start
+                image = None
                 if k < BLEND_FRAMES:
                     w = _smoothstep((k + 1) / (BLEND_FRAMES + 1))
                     prev = self.prev
@@ -239,12 +251,14 @@ class Track:
                     else:
                         before = self.last if self.last is not None else value
                     value = (1.0 - w) * before + w * value
+                elif cur.kind == "idle" and hasattr(cur.clip, "image"):
+                    image = cur.clip.image(local)
                 self.last = value
                 uid = cur.uid if cur.kind == "utterance" else None
                 audio = self._audio(cur, local) if uid is not None else None
                 rate = audio[1] if audio is not None else 0
                 out.append(TrackFrame(f, value, uid, int(cur.clip.visemes[local]),
-                                      None if audio is None else audio[0], rate, events))
+                                      None if audio is None else audio[0], rate, events, image))
                 self.cursor += 1
         return out
 

@@ -40,13 +40,25 @@ async def readyz(state: State, verbose: bool = False) -> Any:
     elif manager.draining:
         code, message = "draining", "the server is draining"
     elif manager.headroom <= 0:
-        code, message = "at_capacity", f"all {state.settings.max_sessions} sessions are in use"
+        code, message = "at_capacity", f"all {manager.max_sessions} sessions are in use"
     else:
         return {"status": "ready", "avatars": sorted(avatars.loaded),
-                "sessions": len(manager.sessions),
-                "max_sessions": state.settings.max_sessions, **detail}
+                "sessions": len(manager.sessions), "max_sessions": manager.max_sessions,
+                "capacity": {a.id: capacity_summary(a) for a in avatars.loaded.values()},
+                **detail}
     return JSONResponse(error_body(code, message, **detail), status_code=503,
                         headers={"Retry-After": "5"})
+
+
+def capacity_summary(avatar: Any) -> dict[str, Any]:
+    """What the avatar's calibration chose and measured (``/readyz``)."""
+    cap = avatar.capacity
+    return {"tier": cap.tier, "realtime": cap.realtime, "realtime_streams": cap.realtime_streams,
+            "max_sessions": cap.max_sessions, "duty": cap.duty,
+            "idle_ratio": round(cap.idle_ratio, 4), "cpu": cap.cpu,
+            "tiers": cap.as_dict()["costs"],
+            "headroom": round(avatar.engine.scheduler.headroom, 3)
+            if avatar.engine.scheduler is not None else None}
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response,

@@ -37,7 +37,7 @@ def bundles(tiny_bundle) -> Path:
 
 
 def make_settings(bundles: Path, **overrides: Any) -> Settings:
-    return Settings(**({"bundles": bundles, "seed": 0, "port": 0} | overrides))
+    return Settings(**({"bundles": bundles, "seed": 0, "port": 0, "calibrate_s": 0.3} | overrides))
 
 
 class Logs(logging.Handler):

@@ -317,6 +317,10 @@ def test_delete_closes_1000_and_a_pipeline_fault_closes_1011(server):
             async with connect(victim) as a, connect(bystander) as b:
                 await read_until(a, "stats")
                 await c.post("/debug/faults", json={"fault": "inference_error"})
+                # idle frames come from the style's idle loop, not the renderer: speech renders
+                said = await c.post(f"/v1/sessions/{victim['session_id']}/say",
+                                    json={"text": "Hello."})
+                assert said.status_code == 200, said.text
                 codes = []
                 for ws in (a, b):
                     try:

@@ -49,12 +49,13 @@ def test_text_in_frames_out(engine) -> None:
     # clear background, opaque face (the U-Net leaves a speck of up to 30/255 on the corner pixel)
     assert frame.matte[4, 4] == 0 and frame.matte[128, 128] == 255
     assert not any(f.repeated for f in video)
-    # the pixels of the mouth move while it speaks and hardly at all in the idle after it
+    # the pixels of the mouth move while it speaks and less in the idle after it (idle's head
+    # motion and blinks move them too: 1.2-2.0 mean change per frame over 120 idle frames)
     mouth = lambda fs: np.stack([f.rgba[140:175, 96:160, :3] for f in fs]).astype(float)  # noqa: E731
     speaking = [f for f in mine if f.viseme != 0]
     idle = [f for f in video if f.utterance_id is None and f.pts > mine[-1].pts + 8]
     motion = lambda fs: np.abs(np.diff(mouth(fs), axis=0)).mean()  # noqa: E731
-    assert len(idle) > 10 and motion(speaking) > 3 * motion(idle)
+    assert len(idle) > 10 and motion(speaking) > 2 * motion(idle)
 
 
 def test_tts_audio_follows_the_frames(engine) -> None:

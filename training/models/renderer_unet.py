@@ -52,19 +52,26 @@ class UNet(nn.Module):
         filters: channels at the first level (paper: 64).
         factor: spatial down-sampling per level (paper: 4).
         max_filters: cap of the per-level width (0: none).
+        space_to_depth: 1, or a block size s: the input is folded into s^2 times the channels
+            at 1/s the resolution (pixel unshuffle) before the first level and the output
+            unfolded after the head, so every level runs on s^2 fewer pixels (the lighter
+            tiers of the cpu profile, docs/performance.md).
     """
 
     def __init__(self, in_channels: int, out_channels: int, *, levels: int, filters: int,
-                 factor: int, max_filters: int = 0) -> None:
+                 factor: int, max_filters: int = 0, space_to_depth: int = 1) -> None:
         super().__init__()
-        if levels < 2 or filters < 1 or factor < 2:
-            raise ValueError(f"a U-Net needs levels >= 2, filters >= 1, factor >= 2; got "
-                             f"{levels}, {filters}, {factor}")
+        if levels < 2 or filters < 1 or factor < 2 or space_to_depth < 1:
+            raise ValueError(f"a U-Net needs levels >= 2, filters >= 1, factor >= 2, "
+                             f"space_to_depth >= 1; got {levels}, {filters}, {factor}, "
+                             f"{space_to_depth}")
+        self.s2d = space_to_depth
+        in_channels, out_channels = in_channels * self.s2d**2, out_channels * self.s2d**2
         widths = [filters * 2**k for k in range(levels)]
         if max_filters:
             widths = [min(w, max_filters) for w in widths]
         self.factor = factor
-        self.size_multiple = factor ** (levels - 1)
+        self.size_multiple = self.s2d * factor ** (levels - 1)
         """Frame sizes divisible by this take the constant-factor up-sampling path."""
         self.down = nn.ModuleList()
         cin = in_channels
@@ -80,6 +87,8 @@ class UNet(nn.Module):
         self.head = nn.Conv2d(widths[0], out_channels, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.s2d > 1:
+            x = F.pixel_unshuffle(x, self.s2d)
         skips = []
         for k, block in enumerate(self.down):
             if k:
@@ -94,7 +103,8 @@ class UNet(nn.Module):
             even = True
         else:
             h, w = skips[0].shape[-2:]
-            even = h % self.size_multiple == 0 and w % self.size_multiple == 0
+            step = self.size_multiple // self.s2d
+            even = h % step == 0 and w % step == 0
         for conv, block, skip in zip(self.up_conv, self.up_block, reversed(skips[:-1]),
                                      strict=True):
             if even:
@@ -103,7 +113,8 @@ class UNet(nn.Module):
                 x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
             x = conv(x)
             x = block(torch.cat([x, skip], dim=1))
-        return self.head(x)
+        x = self.head(x)
+        return F.pixel_shuffle(x, self.s2d) if self.s2d > 1 else x
 
 
 def gaussian_kernel(sigma: float) -> torch.Tensor:
@@ -152,7 +163,8 @@ class NeuralRenderer(nn.Module):
     """
 
     def __init__(self, *, levels: int, filters: int, factor: int, max_filters: int = 0,
-                 head: str = "weights", border_sigma: float = 1.0) -> None:
+                 head: str = "weights", border_sigma: float = 1.0,
+                 space_to_depth: int = 1) -> None:
         super().__init__()
         if head not in HEADS:
             raise ValueError(f"unknown renderer head {head!r}; choose one of {', '.join(HEADS)}")
@@ -160,7 +172,7 @@ class NeuralRenderer(nn.Module):
         self.smooth = BorderSmooth(border_sigma)
         out = 6 if head == "weights" else 5
         self.unet = UNet(3, out, levels=levels, filters=filters, factor=factor,
-                         max_filters=max_filters)
+                         max_filters=max_filters, space_to_depth=space_to_depth)
         self.bf16 = False
         """Run the U-Net body (only) under bf16 autocast: set by the trainer on AMX CPUs; the
         smoothing, the head and the losses stay fp32."""
