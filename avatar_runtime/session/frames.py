@@ -29,6 +29,7 @@ class VideoFrame:
         params: (518,) the animation parameters ``[x_mouth | x_eyes | x_pose]`` it was made from.
         viseme: the viseme ID of this frame (0, silence, when idle).
         repeated: True when the pipeline ran late and this slot repeats the previous image.
+        cached: True when the image is the style's idle loop's, not rendered for this frame.
     """
 
     pts: int
@@ -37,6 +38,7 @@ class VideoFrame:
     params: np.ndarray
     viseme: int
     repeated: bool = False
+    cached: bool = False
 
     @property
     def matte(self) -> np.ndarray:

@@ -241,8 +241,8 @@ class AvatarSession:
                     deadline = start + frames[0].index * period if self.realtime else None
                     pending.append((frames, asyncio.wrap_future(engine.submit(params, deadline))))
                 frames, source = pending.popleft()
-                images = source if source is None or isinstance(source, np.ndarray) \
-                    else await source
+                cached = isinstance(source, np.ndarray)
+                images = source if source is None or cached else await source
                 for i, tf in enumerate(frames):
                     if self.realtime:
                         delay = start + tf.index * period - loop.time()
@@ -254,7 +254,7 @@ class AvatarSession:
                         self._emit(tf, last, repeated=True)
                     else:
                         last = images[i]
-                        self._emit(tf, last)
+                        self._emit(tf, last, cached=cached)
                     if not self.realtime:  # wait for the reader rather than drop
                         await self._queue.wait_for_room()
         except asyncio.CancelledError:
@@ -264,7 +264,8 @@ class AvatarSession:
         finally:
             self._queue.close()
 
-    def _emit(self, tf: TrackFrame, rgba: np.ndarray, *, repeated: bool = False) -> None:
+    def _emit(self, tf: TrackFrame, rgba: np.ndarray, *, repeated: bool = False,
+              cached: bool = False) -> None:
         assert self._queue is not None
         for kind, uid in tf.events:
             info = {}
@@ -276,7 +277,8 @@ class AvatarSession:
             self._queue.put(Event(kind, uid, tf.index, info))  # type: ignore[arg-type]
         if tf.audio is not None and tf.uid is not None and tf.audio.size:
             self._queue.put(AudioChunk(tf.index, tf.audio, tf.audio_rate, tf.uid))
-        self._queue.put(VideoFrame(tf.index, rgba, tf.uid, tf.params, tf.viseme, repeated))
+        self._queue.put(VideoFrame(tf.index, rgba, tf.uid, tf.params, tf.viseme, repeated,
+                                   cached))
 
     async def aclose(self) -> None:
         """Stop the producer, end ``frames()`` and free the engine if this session made it."""
