@@ -16,7 +16,10 @@ Figures (``--json``: one object with these keys):
 * ``av_sync_ms_max``: the largest gap between a viseme's onset in the video and its phoneme's
   onset in the TTS audio, in a TTS utterance as the session emits them;
 * ``peak_rss_mb``, ``machine`` (CPU, cores, GL renderer, ORT version and providers);
-* ``reference``: the same figures with the paper-profile U-Net as the refine stage.
+* ``reference``: the same figures with the paper-profile U-Net as the refine stage;
+* ``realtime_streams``, ``sessions_at_30pct``, ``cpu_ms_per_frame`` (``speaking``, ``idle``),
+  ``tier`` and ``capacity`` (``avatar_runtime/bench_capacity.py``), and ``baseline``: the same
+  capacity figures on today's path before the capacity work (full tier, idle rendered live).
 
 Benchmarks time; tests never do. Run it on a quiet machine.
 """
@@ -230,6 +233,16 @@ def run_bench(args) -> int:
                                    "factor 4), untrained weights", **measure(
                                        ref, seconds=min(args.seconds, 3.0),
                                        ttff_runs=max(3, args.ttff_runs // 4))}
+    if not args.no_capacity:
+        from avatar_runtime.bench_capacity import capacity_figures
+
+        fig = capacity_figures(str(args.bundle), baseline=not args.no_baseline)
+        result.update({k: fig["ours"][k] for k in (
+            "tier", "realtime_streams", "sessions_at_30pct", "cpu_ms_per_frame", "capacity",
+            "fresh_at_n_streams", "fresh_at_n_sessions_30pct", "ttff_ms_p50_30pct",
+            "ttff_ms_p95_30pct")})
+        if "baseline" in fig:
+            result["baseline"] = fig["baseline"]
     result["seconds"] = round(time.perf_counter() - t0, 1)
     if args.markdown is not None:
         Path(args.markdown).write_text(markdown(result))
@@ -257,6 +270,10 @@ def markdown(r: dict[str, Any]) -> str:
         lines.append(f"| {label} | {r['realtime'][key]:.1%} |"
                      + (f" {ref['realtime'][key]:.1%} |" if ref else ""))
     m = r["machine"]
+    if "realtime_streams" in r:
+        from avatar_runtime.bench_capacity import capacity_markdown
+
+        lines += ["", capacity_markdown({"ours": r, "baseline": r.get("baseline")}).rstrip()]
     lines += ["", f"A/V sync (largest viseme-onset gap, TTS): {r['av_sync_ms_max']} ms. "
               f"Peak RSS: {r['peak_rss_mb']} MB.", "",
               f"Machine: {m['cpu']}, {m['cores']} cores, GL {m['gl_renderer']}, onnxruntime "

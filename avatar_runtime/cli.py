@@ -108,6 +108,10 @@ def _add_runtime_commands(sub) -> None:
     p.add_argument("--seconds", type=float, default=8.0, help="seconds of speech per fps run")
     p.add_argument("--ttff-runs", type=int, default=20, help="utterances timed for TTFF")
     p.add_argument("--markdown", type=Path, help="also write the results table to this file")
+    p.add_argument("--no-capacity", action="store_true",
+                   help="skip the capacity figures (streams and sessions held in real time)")
+    p.add_argument("--no-baseline", action="store_true",
+                   help="skip today's path (full tier, idle rendered live) beside them")
     p.set_defaults(func=_bench)
 
 

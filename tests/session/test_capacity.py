@@ -72,3 +72,26 @@ def test_calibrate_sets_the_engine_tier(tiny_bundle) -> None:
         assert engine.tier == "light" and [c.tier for c in cap.costs] == ["light"]
         with pytest.raises(ParameterError, match="no 'fast' quality tier"):
             engine.tier = "fast"
+
+
+def test_bench_capacity_figures_on_the_tiny_bundle(tiny_bundle) -> None:
+    """The benchmark's capacity figures have their keys and sane values (speed is not
+    checked); the baseline path renders idle live, ours replays the loop."""
+    from avatar_runtime.bench_capacity import capacity_markdown, measure_capacity
+
+    kw = {"seconds": 1.5, "max_streams": 1, "max_sessions": 2, "cycles": 0.3, "cpu_s": 1.0}
+    with Engine(tiny_bundle, "cpu", size=128) as engine:
+        ours = measure_capacity(engine, **kw)
+        engine.idle.enabled = False
+        engine.idle.clear()
+        base = measure_capacity(engine, **kw)
+    for fig in (ours, base):
+        assert fig["tier"] == "full" and set(fig["cpu_ms_per_frame"]) == {"speaking", "idle"}
+        assert 0 <= fig["realtime_streams"] <= 1 and fig["sessions_at_30pct"] in (0, 2)
+        assert set(fig["fresh_at_n_streams"]) == {1} and 0.0 <= fig["fresh_at_n_streams"][1] <= 1
+        assert all(v > 0 for v in fig["cpu_ms_per_frame"].values())
+    table = capacity_markdown({"ours": ours | {"capacity": {
+        "costs": {"full": {"fps": 1.0, "cpu_ms_per_frame": 2.0}}, "tier": "full",
+        "max_sessions": 1, "duty": 0.3, "idle_ratio": 0.1}}, "baseline": base})
+    assert "| speaking streams held in real time (>= 99 % fresh) |" in table
+    assert "baseline (full tier, idle rendered live)" in table
