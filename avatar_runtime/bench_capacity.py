@@ -66,7 +66,7 @@ async def _duty(engine: Engine, sessions: int, cycles: float, seed: int
             frames = s.frames()
             end = time.perf_counter() + cycles * DUTY_CYCLE_S
             wait_until = time.perf_counter() + k * DUTY_CYCLE_S / sessions
-            async for item in frames:  # listen until this session's turn
+            async for _ in frames:  # listen until this session's turn
                 if time.perf_counter() >= wait_until:
                     break
             while time.perf_counter() < end:
@@ -82,7 +82,7 @@ async def _duty(engine: Engine, sessions: int, cycles: float, seed: int
                         if n > 2:  # the first frames start from idle
                             repeated, shown = repeated + item.repeated, shown + 1
                 listen_until = t0 + DUTY_CYCLE_S
-                async for item in frames:
+                async for _ in frames:
                     if time.perf_counter() >= listen_until:
                         break
             await frames.aclose()
