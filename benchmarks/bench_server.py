@@ -17,7 +17,10 @@ reports, over all sessions and rounds:
 
 The baseline, measured in the same run before the server starts: one paced ``AvatarSession`` of
 the runtime in this process, the same sentences, no HTTP and no WebSocket: what the server adds
-to TTFF and gaps is the difference from that row. Run it on a quiet machine.
+to TTFF and gaps is the difference from that row. The server runs twice: as configured by
+default (the calibrated tier, idle loops), then as before the capacity work (``AVATAR_TIER=full``,
+``AVATAR_IDLE_LOOPS=false``; ``--no-before`` skips it); each run prints the tier and session limit
+its calibration chose (``/readyz``). Run it on a quiet machine.
 """
 
 from __future__ import annotations
@@ -141,8 +144,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(bundles: Path, port: int, max_sessions: int) -> subprocess.Popen:
-    env = os.environ | {"AVATAR_BUNDLES": str(bundles), "AVATAR_PORT": str(port),
+def start_server(bundles: Path, port: int, max_sessions: int,
+                 extra: dict[str, str] | None = None) -> subprocess.Popen:
+    env = os.environ | (extra or {}) | {"AVATAR_BUNDLES": str(bundles), "AVATAR_PORT": str(port),
                         "AVATAR_MAX_SESSIONS": str(max_sessions),
                         "AVATAR_MAX_SESSIONS_PER_KEY": str(max_sessions),
                         "AVATAR_SESSIONS_PER_MINUTE_PER_KEY": "1000"}
@@ -168,6 +172,8 @@ def main() -> int:
     ap.add_argument("--sessions", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--rounds", type=int, default=3, help="sentences per session per N")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
+    ap.add_argument("--no-before", action="store_true",
+                    help="skip the server as before the capacity work (full tier, idle live)")
     args = ap.parse_args()
     from server.avatars import bundle_dirs
 
@@ -176,23 +182,32 @@ def main() -> int:
         raise SystemExit(f"no bundle in {args.bundles}")
     bundle = next((d for d in dirs if d.name == "default"), dirs[0])
     print(machine_line())
-    rows = [asyncio.run(baseline(bundle, args.rounds))]
-    port = free_port()
-    proc = start_server(args.bundles, port, max(args.sessions))
-    try:
-        for n in args.sessions:
-            rows.append(asyncio.run(run_n(f"http://127.0.0.1:{port}", n, args.rounds)))
-    finally:
-        proc.terminate()
-        proc.wait(60)
-    print(f"\n{args.rounds} sentences per session, {bundle.name} bundle, server exit "
-          f"{proc.returncode}\n")
-    print("| sessions | TTFF p50 ms | TTFF p95 ms | frame gap p99 ms | late frames | dropped "
-          "| held in real time |")
-    print("|---|---|---|---|---|---|---|")
+    rows = [asyncio.run(baseline(bundle, args.rounds)) | {"server": "runtime alone"}]
+    configs = {"now": {}}
+    if not args.no_before:
+        configs["before"] = {"AVATAR_TIER": "full", "AVATAR_IDLE_LOOPS": "false"}
+    for name, extra in configs.items():
+        port = free_port()
+        proc = start_server(args.bundles, port, max(args.sessions), extra)
+        try:
+            cap = httpx.get(f"http://127.0.0.1:{port}/readyz").json()["capacity"][bundle.name]
+            print(f"server {name}: tier {cap['tier']}, calibrated max_sessions "
+                  f"{cap['max_sessions']}, realtime streams {cap['realtime_streams']}, tiers "
+                  f"{cap['tiers']}")
+            for n in args.sessions:
+                rows.append(asyncio.run(run_n(f"http://127.0.0.1:{port}", n, args.rounds))
+                            | {"server": f"{name} ({cap['tier']})"})
+        finally:
+            proc.terminate()
+            proc.wait(60)
+    print(f"\n{args.rounds} sentences per session, {bundle.name} bundle\n")
+    print("| server | sessions | TTFF p50 ms | TTFF p95 ms | frame gap p99 ms | late frames "
+          "| dropped | held in real time |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['n']} | {r['ttff_p50']:.0f} | {r['ttff_p95']:.0f} | {r['gap_p99']:.1f} | "
-              f"{r['late_pct']:.1f} % | {r['dropped']} | {r['realtime'] or '(baseline)'} |")
+        print(f"| {r['server']} | {r['n']} | {r['ttff_p50']:.0f} | {r['ttff_p95']:.0f} | "
+              f"{r['gap_p99']:.1f} | {r['late_pct']:.1f} % | {r['dropped']} | "
+              f"{r['realtime'] or '(baseline)'} |")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0

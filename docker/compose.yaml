@@ -15,7 +15,7 @@ services:
     environment:
       # listening on 0.0.0.0 needs keys; the server refuses to start without them
       AVATAR_API_KEYS: '["${AVATAR_API_KEY:?set AVATAR_API_KEY}"]'
-      AVATAR_MAX_SESSIONS: "${AVATAR_MAX_SESSIONS:-1}"
+      AVATAR_MAX_SESSIONS: "${AVATAR_MAX_SESSIONS:-auto}"
       AVATAR_ALLOWED_ORIGINS: '${AVATAR_ALLOWED_ORIGINS:-[]}'
       AVATAR_FORWARDED_ALLOW_IPS: "*"    # only the proxy can reach it on this network
       AVATAR_DRAIN_TIMEOUT_S: "30"

@@ -96,6 +96,7 @@ def load_avatar(path: Path, settings: Settings, metrics: Metrics) -> Avatar:
         if frames.shape[-1] != 4:
             raise AvatarError(f"warm-up of {path.name} gave frames of shape {frames.shape}")
         warmup_ms = (time.perf_counter() - t0) * 1e3
+        engine.idle.enabled = settings.idle_loops
         capacity = calibrate_avatar(engine, settings)
         log.info("avatar %s: %s", path.name, capacity.describe())
         if not capacity.realtime:

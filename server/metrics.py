@@ -15,6 +15,7 @@ dashboards, the HPA (ops) and the reliability tests read::
     event_loop_lag_seconds          gauge     worst lateness of the loop's 0.25 s ticker, last 10 s
     bundle_load_failures_total      counter
     capacity_sessions               gauge     the session limit in force (calibrated or set)
+    session_utilization             gauge     active_sessions / capacity_sessions (the HPA's)
     capacity_realtime_streams{avatar}  gauge  speaking streams the chosen tier holds in real time
     quality_tier{avatar,tier}       gauge     1 for the tier each avatar renders in, 0 for others
     tier_fps{avatar,tier}           gauge     frames per second each tier measured at start-up
@@ -69,6 +70,8 @@ class Metrics:
                                      ["status"], registry=r)
         self.capacity_sessions = Gauge("capacity_sessions", "Session limit in force",
                                        registry=r)
+        self.utilization = Gauge("session_utilization",
+                                 "Sessions held over the session limit", registry=r)
         self.realtime_streams = Gauge("capacity_realtime_streams",
                                       "Speaking streams held in real time", ["avatar"],
                                       registry=r)
@@ -82,6 +85,10 @@ class Metrics:
     def watch_loop(self, loop) -> None:  # noqa: ANN001
         """Count ``loop``'s tasks in ``asyncio_tasks`` (set by the app's lifespan)."""
         self._process.loop = loop
+
+    def set_active(self, active: int, max_sessions: int) -> None:
+        self.active_sessions.set(active)
+        self.utilization.set(active / max(1, max_sessions))
 
     def observe_capacity(self, avatars, max_sessions: int) -> None:  # noqa: ANN001
         """Export each avatar's calibration and the session limit."""

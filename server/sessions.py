@@ -114,7 +114,7 @@ class SessionManager:
                                 video_format=video_format,
                                 connect_by=time.monotonic() + self.settings.ticket_ttl_s)
         self.sessions[session_id] = session
-        self.metrics.active_sessions.set(len(self.sessions))
+        self.metrics.set_active(len(self.sessions), self.max_sessions)
         log.info("session %s created on %s (%d held)", session_id[:8], avatar.id,
                  len(self.sessions))
         return session, self.tickets.issue(session_id)
@@ -133,7 +133,7 @@ class SessionManager:
         session.freed = True
         self.sessions.pop(session.id, None)
         self.tickets.revoke(session.id)
-        self.metrics.active_sessions.set(len(self.sessions))
+        self.metrics.set_active(len(self.sessions), self.max_sessions)
         self.metrics.sessions_total.labels(outcome).inc()
         log.info("session %s ended: %s (%d held)", session.id[:8], outcome, len(self.sessions))
         await session.runtime.aclose()

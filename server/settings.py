@@ -81,6 +81,9 @@ class Settings(BaseSettings):
     tier: Literal["auto", "full", "light"] = "auto"
     """The renderer's quality tier: ``auto`` picks the best one that holds 25 fps on this
     machine (logged, and exported by ``/readyz`` and ``/metrics``); a name forces that tier."""
+    idle_loops: bool = True
+    """Listening sessions replay their style's idle loop, rendered once (about 33 MB per style,
+    4 styles kept per avatar), instead of rendering every idle frame (docs/runtime.md)."""
     calibrate_s: Annotated[float, Field(gt=0, le=60)] = 2.0
     """Seconds the start-up calibration renders, split over the tiers."""
     max_sessions_per_key: Annotated[int, Field(ge=1, le=1024)] = 2

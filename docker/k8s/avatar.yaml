@@ -45,7 +45,7 @@ spec:
             - name: AVATAR_FORWARDED_ALLOW_IPS
               value: "*"
             - name: AVATAR_MAX_SESSIONS
-              value: "1"
+              value: "auto"            # calibrated at start-up on the node's CPU
             - name: AVATAR_DRAIN_TIMEOUT_S
               value: "30"
             - name: AVATAR_GRACEFUL_SHUTDOWN_S
@@ -116,7 +116,8 @@ spec:
   selector:
     matchLabels: {app: avatar}
 ---
-# Scale on sessions held per replica (prometheus-adapter exposing the active_sessions gauge as
+# Scale on the share of its calibrated session limit each replica holds (prometheus-adapter
+# exposing the session_utilization gauge as
 # a pods metric), with CPU as the second signal.
 apiVersion: autoscaling/v2
 kind: HorizontalPodAutoscaler
@@ -130,8 +131,8 @@ spec:
   metrics:
     - type: Pods
       pods:
-        metric: {name: active_sessions}
-        target: {type: AverageValue, averageValue: 800m}   # 80 % of AVATAR_MAX_SESSIONS=1
+        metric: {name: session_utilization}
+        target: {type: AverageValue, averageValue: 800m}   # 80 % of each replica's calibrated limit
     - type: Resource
       resource:
         name: cpu
