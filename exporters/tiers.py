@@ -23,6 +23,12 @@ from exporters.bundle import component_entry, file_entry
 from exporters.renderer import export_renderer
 
 
+def _write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
 def add_light_tier(bundle: str | Path, artifacts: str | Path) -> dict[str, Any]:
     """Export ``artifacts``' renderer as the bundle's ``renderer_unet_light``; returns a report.
 
@@ -50,19 +56,15 @@ def add_light_tier(bundle: str | Path, artifacts: str | Path) -> dict[str, Any]:
     metrics = prov.setdefault("metrics", {})
     metrics["renderer_light"] = meta.get("evaluation", {})
     metrics.setdefault("onnx_parity_max_abs_error", {})[role] = report.max_abs_error
-    text = Manifest.model_validate(manifest).to_json()
-    tmp = root / (MANIFEST_NAME + ".new")
-    tmp.write_text(text)
-    os.replace(root / MANIFEST_NAME, root / (MANIFEST_NAME + ".old"))
-    os.replace(tmp, root / MANIFEST_NAME)
+    old = (root / MANIFEST_NAME).read_bytes()  # the loader refuses unlisted files: keep it here
+    _write(root / MANIFEST_NAME, Manifest.model_validate(manifest).to_json().encode())
     try:
         with Engine(root, "cpu", size=size, tier="light") as engine:
             frame = engine.render(np.zeros((1, 518), np.float32))
         if frame.shape != (1, size, size, 4):
             raise AssertionError(f"the light tier rendered {frame.shape}")
     except BaseException:
-        os.replace(root / (MANIFEST_NAME + ".old"), root / MANIFEST_NAME)
+        _write(root / MANIFEST_NAME, old)
         raise
-    (root / (MANIFEST_NAME + ".old")).unlink()
     return {"path": str(path), "bytes": entry["size"], "parity": report.max_abs_error,
             "evaluation": meta.get("evaluation", {})}

@@ -72,7 +72,7 @@ def render_pairs(bundle: str | Path, params: str | Path, *, every: int = 2,
 
 
 def _tensor(u8: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(u8)).permute(0, 3, 1, 2).float() / 255.0
+    return torch.from_numpy(np.array(u8, copy=True)).permute(0, 3, 1, 2).float() / 255.0
 
 
 def _premultiplied(x: torch.Tensor) -> torch.Tensor:

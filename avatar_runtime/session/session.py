@@ -222,7 +222,10 @@ class AvatarSession:
         last: np.ndarray | None = None
         try:
             while not self._closed:
-                while len(pending) < PIPELINE_DEPTH:
+                # an idle loop's frames need no render: keep only one of them ahead, so speech
+                # said meanwhile starts a frame sooner (TTFF)
+                while len(pending) < (1 if pending and isinstance(pending[-1][1], np.ndarray)
+                                      and self.realtime else PIPELINE_DEPTH):
                     behind = int((loop.time() - start) / period) + 1 - self.track.cursor
                     can_repeat = last is not None or any(f is not None for _, f in pending)
                     if self.realtime and behind > 0 and can_repeat:
