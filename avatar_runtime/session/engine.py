@@ -161,7 +161,6 @@ class Engine:
 
             self.refiners["full"] = Refiner(OnnxModel(
                 renderer, profile=p.for_role(Role.RENDERER_UNET), label=Path(renderer).name))
-        self.refiner = self.refiners["full"]
         self.motion = (None if b.manifest.motion_bank is None else
                        MotionBank.load(b.path_of(b.manifest.motion_bank), self.animator.fields))
         for name, refiner in list(self.refiners.items()):
