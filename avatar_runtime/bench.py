@@ -223,7 +223,11 @@ def run_bench(args) -> int:
                           "pass --no-reference")
     t0 = time.perf_counter()
     with Engine(args.bundle, "cpu") as engine:
-        result: dict[str, Any] = {"bundle": str(args.bundle), "machine": machine(engine)}
+        from avatar_runtime.session.capacity import calibrate
+
+        calibrate(engine)  # the tier this machine holds, as the server picks it
+        result: dict[str, Any] = {"bundle": str(args.bundle), "machine": machine(engine),
+                                  "stage_tier": engine.tier}
         result.update(measure(engine, seconds=args.seconds, ttff_runs=args.ttff_runs))
         result["av_sync_ms_max"] = round(asyncio.run(_av_sync(engine)), 1)
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
@@ -258,7 +262,8 @@ def markdown(r: dict[str, Any]) -> str:
     ref = r.get("reference")
     rows = [("single-stream fps (unpaced)", "fps_single"), ("aggregate fps, 2 sessions",
             "fps_aggregate_2"), ("TTFF p50 (ms)", "ttff_ms_p50"), ("TTFF p95 (ms)", "ttff_ms_p95")]
-    head = "| figure | ours (cpu profile U-Net) |" + (" reference (paper U-Net) |" if ref else "")
+    head = (f"| figure | ours (cpu profile, {r.get('stage_tier', 'full')} tier) |"
+            + (" reference (paper U-Net) |" if ref else ""))
     lines = [head, "|---|---|" + ("---|" if ref else "")]
     for label, key in rows:
         lines.append(f"| {label} | {r[key]} |" + (f" {ref[key]} |" if ref else ""))

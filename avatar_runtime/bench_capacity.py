@@ -6,7 +6,7 @@ listening, beside today's path measured in the same run.
   each session's first second; N = 1, 2, ... until one fails;
 * ``sessions_at_30pct``: the most paced sessions held at 30 % duty: each says a sentence of
   about ``DUTY_SPEECH_S`` seconds, then listens for the rest of its ``DUTY_CYCLE_S`` cycle, the
-  sessions' cycles staggered evenly; held means ``HELD`` fresh speaking frames; N = 2, 4, ...;
+  sessions' cycles staggered evenly; held means ``HELD`` fresh speaking frames; N = 2, 3, ...;
 * ``cpu_ms_per_frame``: process CPU time per shown frame of one paced session speaking
   (``speaking``) and listening on its rendered idle loop (``idle``);
 * ``ttff_ms_p50`` / ``ttff_ms_p95`` of the utterances of the 30 % duty run at its largest held N;
@@ -128,7 +128,7 @@ def measure_capacity(engine: Engine, *, seconds: float = 6.0, max_streams: int =
             break
         streams = n
     held, duty_fresh, ttff = 0, {}, [0.0]
-    for n in range(2, max_sessions + 1, 2):
+    for n in range(2, max_sessions + 1):
         repeated, shown, times = asyncio.run(_duty(engine, n, cycles, seed=100))
         share = 1 - repeated / max(1, shown)
         duty_fresh[n] = round(share, 4)

@@ -61,6 +61,9 @@ async def baseline(bundle: Path, rounds: int) -> dict:
 
     size = Manifest.load_json((bundle / "manifest.json").read_bytes()).output_size[0]
     with Engine(bundle, size=size) as engine:
+        from avatar_runtime.session.capacity import calibrate
+
+        await asyncio.to_thread(calibrate, engine)  # the tier the server picks here
         async with AvatarSession(engine, seed=0) as session:
             ttff, gaps, late, frames = [], [], 0, 0
             reader = session.frames()

@@ -10,7 +10,10 @@ best tier that holds one real-time stream with ``MARGIN`` to spare, and derives:
 * ``realtime_streams``: speaking streams the tier holds in real time, ``floor(fps / (25 *
   MARGIN))``;
 * ``max_sessions``: sessions held at ``duty`` (the share of time they speak; an idle session
-  costs ``idle_ratio`` of a speaking one, measured by ``idle_ratio``), at least 1.
+  costs ``idle_ratio`` of a speaking one, measured by ``idle_ratio``): ``floor(realtime_streams
+  / (duty + (1 - duty) idle_ratio))``, at least 1. It counts whole streams, not the fraction of
+  one left over: speech that overlaps needs a whole stream at once (``avatar bench``'s 30 % duty
+  run fails as soon as two sessions' speech overlaps on a one-stream machine).
 
 If no tier holds one stream, the lightest is chosen and ``realtime`` is False: the server still
 admits one session (each frame late slots repeat, on time), and says so loudly. The choice is
@@ -108,8 +111,8 @@ def choose(costs: list[TierCost], *, fps: int = 25, duty: float = 0.3,
     streams = [math.floor(c.fps / (fps * margin)) for c in costs]
     pick = next((i for i, s in enumerate(streams) if s >= 1), len(costs) - 1)
     c, realtime = costs[pick], streams[pick] >= 1
-    per_session = fps * margin * (duty + (1.0 - duty) * min(max(idle_ratio, 0.0), 1.0))
-    sessions = max(1, streams[pick], math.floor(c.fps / per_session)) if realtime else 1
+    share = duty + (1.0 - duty) * min(max(idle_ratio, 0.0), 1.0)  # of a stream, per session
+    sessions = max(1, streams[pick], math.floor(streams[pick] / share + 1e-9)) if realtime else 1
     return Capacity(c.tier, realtime, streams[pick], sessions, duty, idle_ratio, tuple(costs))
 
 

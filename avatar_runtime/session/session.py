@@ -265,6 +265,9 @@ class AvatarSession:
         except Exception as exc:  # surfaced to the reader by frames()
             self.error = exc
         finally:
+            for _, source in pending:  # frames no one will show: not rendered, not reported
+                if isinstance(source, asyncio.Future):
+                    source.cancel()
             self._queue.close()
 
     def _emit(self, tf: TrackFrame, rgba: np.ndarray, *, repeated: bool = False,

@@ -27,13 +27,14 @@ def test_the_best_tier_that_holds_one_stream_is_chosen() -> None:
 
 
 def test_sessions_follow_the_duty_and_the_idle_cost() -> None:
-    c = costs(full=10.0, light=90.0)  # light: 3 streams of 25 fps with the margin
+    c = costs(full=10.0, light=95.0)  # light: 3 whole streams of 25 fps with the margin
     assert choose(c, duty=1.0).max_sessions == 3
-    # 30 % duty, idle free: 90 / (25 * 1.15 * 0.3) = 10.4
+    # 30 % duty, idle free: 3 streams / 0.3 = 10 (not 95 / (28.75 * 0.3) = 11: the fraction
+    # of a stream left over cannot hold one more speaker)
     assert choose(c, duty=0.3, idle_ratio=0.0).max_sessions == 10
     # idle costs as much as speech: no gain from the duty
     assert choose(c, duty=0.3, idle_ratio=1.0).max_sessions == 3
-    assert choose(c, duty=0.3, idle_ratio=0.1).max_sessions == 8
+    assert choose(c, duty=0.3, idle_ratio=0.1).max_sessions == 8  # 3 / 0.37
 
 
 def test_a_machine_too_slow_for_any_tier_admits_one_and_says_so() -> None:
