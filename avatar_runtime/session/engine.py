@@ -258,8 +258,10 @@ class Engine:
         loaded it."""
         if getattr(self, "idle", None) is not None:
             self.idle.clear()
-        if self.scheduler is not None and self._owns_scheduler:
-            release_shared(self.scheduler)
+        if self.scheduler is not None:
+            self.scheduler.cancel(self)  # e.g. idle loops still queued
+            if self._owns_scheduler:
+                release_shared(self.scheduler)
             self.scheduler = None
         if self.raster is not None:
             self.raster.close()

@@ -127,6 +127,9 @@ class IdleLoops:
         key = style_key(z_style)
         with self._lock:
             loop = self._loops.get(key)
+            if loop is not None and loop.failed is not None:
+                del self._loops[key]  # its rendering failed (a fault, a closed engine): retry
+                loop = None
             if loop is not None:
                 self._loops.move_to_end(key)
                 return loop
@@ -155,7 +158,7 @@ class IdleLoops:
         loop.images = np.zeros((len(loop.params), h, w, 4), np.uint8)
 
         def store(i: int, fut) -> None:
-            exc = fut.exception()
+            exc = RuntimeError("cancelled") if fut.cancelled() else fut.exception()
             with loop._lock:
                 if exc is not None:
                     loop.failed = exc

@@ -179,6 +179,19 @@ class FrameScheduler:
         """1 - the busiest worker's busy fraction: the share of the pipeline still free."""
         return max(0.0, 1.0 - max(self.load().values()))
 
+    def cancel(self, key: object) -> int:
+        """Drop the queued jobs of ``key`` (an engine that closes); their futures are
+        cancelled. Returns how many were dropped."""
+        with self._cv:
+            dropped = [j for q in self._queues for j in q if j.key is key]
+            for q in self._queues:  # in place: a waiting worker holds the list
+                q[:] = [j for j in q if j.key is not key]
+                heapq.heapify(q)
+        for j in dropped:
+            if not j.future.cancel() and not j.future.done():
+                j.future.set_exception(RuntimeError("the engine closed"))
+        return len(dropped)
+
     def close(self) -> None:
         """Stop the workers; queued jobs fail with ``RuntimeError``."""
         with self._cv:
