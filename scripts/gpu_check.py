@@ -169,6 +169,17 @@ def _figures(times: list[float], batch: int) -> dict[str, float]:
             "ms_frame": round(ms / batch, 3), "fps": round(1e3 * batch / ms, 1)}
 
 
+def _record(rec: Recorder, key: dict[str, Any], label: str, *,
+            times: list[float] | None = None, error: BaseException | None = None) -> None:
+    """One configuration's figures (``key["batch"]`` frames per call), or why it failed."""
+    if error is not None:
+        rec.add({**key, "error": f"{type(error).__name__}: {error}"},
+                f"{label}: {type(error).__name__}: {error}")
+        return
+    fig = _figures(times or [], key["batch"])
+    rec.add({**key, **fig}, f"{label}: {fig['ms_call']} ms/call, {fig['ms_frame']} ms/frame")
+
+
 def _autocast(torch, device, precision: str):
     dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision)
     return torch.autocast(device.type, dtype=dtype, enabled=dtype is not None)
@@ -271,12 +282,9 @@ def section_renderer(args: argparse.Namespace, rec: Recorder) -> None:
                     x = x.contiguous(memory_format=fmt)
                     with torch.inference_mode(), _autocast(torch, dev, precision):
                         times = _time_ms(lambda x=x: rgba(model(x)), sync, args.warmup, args.iters)
-                    fig = _figures(times, batch)
-                    rec.add({**key, **fig}, f"{precision} {layout} b{batch}: {fig['ms_call']} ms"
-                            f"/call, {fig['ms_frame']} ms/frame")
+                    _record(rec, key, f"{precision} {layout} b{batch}", times=times)
                 except Exception as exc:  # noqa: BLE001 - one configuration, keep the others
-                    rec.add({**key, "error": f"{type(exc).__name__}: {exc}"},
-                            f"{precision} {layout} b{batch}: {type(exc).__name__}: {exc}")
+                    _record(rec, key, f"{precision} {layout} b{batch}", error=exc)
                     if dev.type == "cuda":
                         torch.cuda.empty_cache()
 
@@ -323,12 +331,9 @@ def section_decoders(args: argparse.Namespace, rec: Recorder) -> None:
 
                     with torch.inference_mode(), _autocast(torch, dev, precision):
                         times = _time_ms(both, sync, args.warmup, args.iters)
-                    fig = _figures(times, batch)
-                    rec.add({**key, **fig}, f"{name} {precision} b{batch}: {fig['ms_call']} "
-                            f"ms/call, {fig['ms_frame']} ms/frame")
+                    _record(rec, key, f"{name} {precision} b{batch}", times=times)
                 except Exception as exc:  # noqa: BLE001 - one configuration, keep the others
-                    rec.add({**key, "error": f"{type(exc).__name__}: {exc}"},
-                            f"{name} {precision} b{batch}: {type(exc).__name__}: {exc}")
+                    _record(rec, key, f"{name} {precision} b{batch}", error=exc)
 
 
 def section_raster(args: argparse.Namespace, rec: Recorder) -> None:
