@@ -175,6 +175,11 @@ def calibrate(engine: Engine, *, seconds: float = 2.0, duty: float = 0.3,
     """Measure the engine's tiers (best first), set ``engine.tier`` to the chosen one and
     return the ``Capacity``. Blocking: about ``seconds`` plus one idle loop's rendering."""
     names = [t for t in (tiers or list(engine.refiners)) if t in engine.refiners]
+    if not names:
+        from avatar_runtime.errors import ParameterError
+
+        raise ParameterError(f"no tier of {tiers} is in this avatar; it has: "
+                             f"{', '.join(engine.refiners)}")
     costs = [measure(engine, t, seconds / len(names)) for t in names]
     first = choose(costs, fps=engine.fps, duty=duty)
     engine.tier = first.tier

@@ -69,9 +69,8 @@ class FrameScheduler:
         self._seq = itertools.count()
         self._closed = False
         self._busy: list[deque[tuple[float, float]]] = [deque() for _ in STAGES]
-        self.served: list[tuple[float, int]] = []
-        """(deadline, seq) of each job as its last stage started, when ``record`` is set."""
-        self.record = False
+        self._active: list[list[_Job]] = [[] for _ in STAGES]
+        """The jobs each worker is running now (``cancel`` waits for them)."""
         self._threads = [threading.Thread(target=self._work, args=(i,), name=f"render-{name}",
                                           daemon=True) for i, name in enumerate(STAGES)]
         for t in self._threads:
@@ -121,42 +120,50 @@ class FrameScheduler:
                     break
                 jobs.append(heapq.heappop(q))
                 frames += len(nxt.value)
+            self._active[stage] = jobs
             return jobs
 
     def _work(self, stage: int) -> None:
-        last = stage == len(STAGES) - 1
         while (jobs := self._take(stage)) is not None:
-            live = [j for j in jobs if j.future.set_running_or_notify_cancel()] if stage == 0 \
-                else [j for j in jobs if not j.future.done()]
-            if not live:
-                continue
-            if last and self.record:
-                self.served += [(j.deadline, j.seq) for j in live]
-            t0 = self.clock()
             try:
-                value = live[0].value if len(live) == 1 else \
-                    np.concatenate([j.value for j in live])
-                out = live[0].stages[stage](value)
-            except BaseException as exc:  # the frame's session sees it; the worker goes on
-                for j in live:
-                    if not j.future.done():
-                        j.future.set_exception(exc)
-                continue
+                self._run(stage, jobs)
             finally:
-                self._note_busy(stage, t0, self.clock())
-            start = 0
+                with self._cv:
+                    self._active[stage] = []
+                    self._cv.notify_all()
+
+    def _run(self, stage: int, jobs: list[_Job]) -> None:
+        """One stage call on ``jobs`` (the worker marked them active in ``_take``)."""
+        last = stage == len(STAGES) - 1
+        live = [j for j in jobs if j.future.set_running_or_notify_cancel()] if stage == 0 \
+            else [j for j in jobs if not j.future.done()]
+        if not live:
+            return
+        t0 = self.clock()
+        try:
+            value = live[0].value if len(live) == 1 else \
+                np.concatenate([j.value for j in live])
+            out = live[0].stages[stage](value)
+        except BaseException as exc:  # the frame's session sees it; the worker goes on
             for j in live:
-                part = out if len(live) == 1 else out[start:start + len(j.value)]
-                start += len(j.value)
-                if last:
-                    if not j.future.done():
-                        j.future.set_result(part)
-                else:
-                    j.value = part
-                    try:
-                        self._push(stage + 1, j)
-                    except RuntimeError as exc:
-                        j.future.set_exception(exc)
+                if not j.future.done():
+                    j.future.set_exception(exc)
+            return
+        finally:
+            self._note_busy(stage, t0, self.clock())
+        start = 0
+        for j in live:
+            part = out if len(live) == 1 else out[start:start + len(j.value)]
+            start += len(j.value)
+            if last:
+                if not j.future.done():
+                    j.future.set_result(part)
+            else:
+                j.value = part
+                try:
+                    self._push(stage + 1, j)
+                except RuntimeError as exc:
+                    j.future.set_exception(exc)
 
     def _note_busy(self, stage: int, t0: float, t1: float) -> None:
         with self._cv:
@@ -179,14 +186,23 @@ class FrameScheduler:
         """1 - the busiest worker's busy fraction: the share of the pipeline still free."""
         return max(0.0, 1.0 - max(self.load().values()))
 
-    def cancel(self, key: object) -> int:
-        """Drop the queued jobs of ``key`` (an engine that closes); their futures are
-        cancelled. Returns how many were dropped."""
+    def cancel(self, key: object, timeout: float = 30.0) -> int:
+        """Drop the queued jobs of ``key`` (an engine that closes; their futures are
+        cancelled) and wait until none of its jobs runs, so its models can be freed. Returns
+        how many were dropped."""
+        end = time.monotonic() + timeout
+        dropped: list[_Job] = []
         with self._cv:
-            dropped = [j for q in self._queues for j in q if j.key is key]
-            for q in self._queues:  # in place: a waiting worker holds the list
-                q[:] = [j for j in q if j.key is not key]
-                heapq.heapify(q)
+            while True:
+                dropped += [j for q in self._queues for j in q if j.key is key]
+                for q in self._queues:  # in place: a waiting worker holds the list
+                    q[:] = [j for j in q if j.key is not key]
+                    heapq.heapify(q)
+                running = any(j.key is key for jobs in self._active for j in jobs)
+                if not running or self._closed or time.monotonic() > end \
+                        or threading.current_thread() in self._threads:
+                    break
+                self._cv.wait(0.1)  # the job may move on to the next stage's queue meanwhile
         for j in dropped:
             if not j.future.cancel() and not j.future.done():
                 j.future.set_exception(RuntimeError("the engine closed"))

@@ -172,7 +172,8 @@ class AvatarSession:
         a style of their own are spoken in. An utterance's own style is for it alone."""
         self._check_open()
         styles, _ = style_keyframes(self.engine, parse_model(Style, style, "style"))
-        self.track.set_style(styles[-1])
+        # off the loop: a style new to the engine makes its idle loop (the animation net, ~10 ms)
+        await asyncio.to_thread(self.track.set_style, styles[-1])
 
     @property
     def dropped(self) -> int:

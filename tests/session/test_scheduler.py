@@ -121,14 +121,16 @@ def test_headroom_is_one_minus_the_busiest_worker() -> None:
         sched.close()
 
 
-def test_cancel_drops_one_engines_queued_frames(sched) -> None:
+def test_cancel_drops_one_engines_frames_and_waits_for_the_running_one(sched) -> None:
     st = Stages()
     stages = (st.prepare, st.refine)
     held = sched.submit(frame(0), stages, 0.0, key="a")
     assert st.entered.wait(5)
     mine = [sched.submit(frame(t), stages, float(t), key="a") for t in (1, 2)]
     other = sched.submit(frame(3), stages, 3.0, key="b")
-    assert sched.cancel("a") == 2
-    st.gate.set()
-    assert all(f.cancelled() for f in mine)
-    assert int(other.result(5)[0, 0]) == 6 and int(held.result(5)[0, 0]) == 0
+    threading.Timer(0.3, st.gate.set).start()
+    assert sched.cancel("a") >= 2  # returns once "a"'s running frame is out of the workers
+    assert st.gate.is_set() and all(f.cancelled() for f in mine)
+    exc = held.exception(5)  # it finished, or was dropped between its stages
+    assert exc is None or "closed" in str(exc)
+    assert int(other.result(5)[0, 0]) == 6
