@@ -173,7 +173,9 @@ def idle_ratio(engine: Engine, speaking_cpu_ms: float, *, frames: int = 100,
 def calibrate(engine: Engine, *, seconds: float = 2.0, duty: float = 0.3,
               tiers: list[str] | None = None) -> Capacity:
     """Measure the engine's tiers (best first), set ``engine.tier`` to the chosen one and
-    return the ``Capacity``. Blocking: about ``seconds`` plus one idle loop's rendering."""
+    return the ``Capacity``. Blocking: about ``seconds`` plus one idle loop's rendering; it
+    runs an event loop of its own (``idle_ratio``), so call it off any running loop
+    (``asyncio.to_thread``, as the server does)."""
     names = [t for t in (tiers or list(engine.refiners)) if t in engine.refiners]
     if not names:
         from avatar_runtime.errors import ParameterError

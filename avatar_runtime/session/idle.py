@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -181,8 +182,6 @@ class IdleLoops:
 
     def wait(self, z_style: np.ndarray, timeout: float = 60.0) -> bool:
         """Block until the loop of ``z_style`` is rendered (benchmarks, tests)."""
-        import time
-
         loop = self.get(z_style)
         end = time.monotonic() + timeout
         while loop is not None and not loop.ready and loop.failed is None:
