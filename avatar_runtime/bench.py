@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from avatar_runtime.session import AudioChunk, AvatarSession, Engine, Event, VideoFrame
+from avatar_runtime.session.capacity import calibrate, cpu_model
 
 SENTENCES = (
     "Hello, I am your assistant. How can I help you today?",
@@ -47,17 +48,6 @@ SENTENCES = (
     "I found three restaurants nearby that are open until midnight.",
 )
 TTFF_TEXT = "Sure, one moment."
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def machine(engine: Engine) -> dict[str, Any]:
@@ -223,13 +213,21 @@ def run_bench(args) -> int:
                           "pass --no-reference")
     t0 = time.perf_counter()
     with Engine(args.bundle, "cpu") as engine:
-        from avatar_runtime.session.capacity import calibrate
-
         calibrate(engine)  # the tier this machine holds, as the server picks it
         result: dict[str, Any] = {"bundle": str(args.bundle), "machine": machine(engine),
                                   "stage_tier": engine.tier}
         result.update(measure(engine, seconds=args.seconds, ttff_runs=args.ttff_runs))
         result["av_sync_ms_max"] = round(asyncio.run(_av_sync(engine)), 1)
+        if not args.no_capacity:
+            from avatar_runtime.bench_capacity import capacity_figures
+
+            fig = capacity_figures(engine, str(args.bundle), baseline=not args.no_baseline)
+            result.update({k: fig["ours"][k] for k in (
+                "tier", "realtime_streams", "sessions_at_30pct", "cpu_ms_per_frame", "capacity",
+                "fresh_at_n_streams", "fresh_at_n_sessions_30pct", "ttff_ms_p50_30pct",
+                "ttff_ms_p95_30pct")})
+            if "baseline" in fig:
+                result["baseline"] = fig["baseline"]
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     if not args.no_reference:
         with Engine(args.bundle, "cpu", renderer=args.reference) as ref:
@@ -237,16 +235,6 @@ def run_bench(args) -> int:
                                    "factor 4), untrained weights", **measure(
                                        ref, seconds=min(args.seconds, 3.0),
                                        ttff_runs=max(3, args.ttff_runs // 4))}
-    if not args.no_capacity:
-        from avatar_runtime.bench_capacity import capacity_figures
-
-        fig = capacity_figures(str(args.bundle), baseline=not args.no_baseline)
-        result.update({k: fig["ours"][k] for k in (
-            "tier", "realtime_streams", "sessions_at_30pct", "cpu_ms_per_frame", "capacity",
-            "fresh_at_n_streams", "fresh_at_n_sessions_30pct", "ttff_ms_p50_30pct",
-            "ttff_ms_p95_30pct")})
-        if "baseline" in fig:
-            result["baseline"] = fig["baseline"]
     result["seconds"] = round(time.perf_counter() - t0, 1)
     if args.markdown is not None:
         Path(args.markdown).write_text(markdown(result))

@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 
 from avatar_runtime.session import AvatarSession, Engine, Event, VideoFrame
-from avatar_runtime.session.capacity import calibrate
 
 HELD = 0.99
 """Fresh share of speaking frames at which a load counts as held in real time."""
@@ -148,12 +147,13 @@ async def _gather_speak(engine: Engine, n: int, seconds: float) -> list[tuple[in
     return await asyncio.gather(*(_speak(engine, seconds, 20 + k) for k in range(n)))
 
 
-def capacity_figures(bundle: str, *, baseline: bool = True, **kw: Any) -> dict[str, Any]:
-    """Ours (calibrated tier, idle loops) and, with ``baseline``, today's path, same run."""
-    with Engine(bundle, "cpu") as engine:
-        cap = calibrate(engine)
-        ours = measure_capacity(engine, **kw) | {"capacity": cap.as_dict()}
-    out = {"ours": ours}
+def capacity_figures(engine: Engine, bundle: str, *, baseline: bool = True,
+                     **kw: Any) -> dict[str, Any]:
+    """Ours on ``engine`` (calibrated by ``avatar_runtime.session.capacity.calibrate``, idle
+    loops) and, with ``baseline``, today's path on an engine of ``bundle``, in the same run."""
+    if engine.capacity is None:
+        raise ValueError("calibrate the engine first")
+    out = {"ours": measure_capacity(engine, **kw) | {"capacity": engine.capacity.as_dict()}}
     if baseline:
         with Engine(bundle, "cpu", tier="full") as engine:
             engine.idle.enabled = False

@@ -19,7 +19,8 @@ HEAVY_ROLES = frozenset({"renderer_unet"})
 """Component roles that get the profile's full ``ort_threads`` (``Profile.for_role``). The light
 tier's refiner (``renderer_unet_light``) is not one: on one thread it leaves the other core to
 the decoders and rasterizer beside it, and the pipeline gave 30-39 frames/s against 25-29 on two
-(three alternating start-up calibrations on an AVX2 EPYC, docs/performance.md)."""
+(three alternating start-up calibrations on an AVX2 EPYC, docs/performance.md; not measured on
+an AVX-512 Xeon, where the choice may differ)."""
 
 
 @dataclass(frozen=True)

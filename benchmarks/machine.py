@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import platform
 
-from avatar_runtime.bench import cpu_model
+from avatar_runtime.session.capacity import cpu_model
 
 
 def machine_line() -> str:

@@ -40,7 +40,11 @@ class Avatar:
     path: Path
     engine: Engine
     warmup_ms: float
-    capacity: Capacity
+
+    @property
+    def capacity(self) -> Capacity:
+        """The engine's start-up calibration."""
+        return self.engine.capacity
 
     def summary(self, *, brief: bool = False) -> dict[str, Any]:
         m = self.engine.manifest
@@ -104,7 +108,7 @@ def load_avatar(path: Path, settings: Settings, metrics: Metrics) -> Avatar:
                         path.name, capacity.describe())
         engine.times.reset()
         engine.times.listeners.append(metrics.observe_stage)
-        return Avatar(path.name, path, engine, warmup_ms, capacity)
+        return Avatar(path.name, path, engine, warmup_ms)
     except BaseException:
         engine.close()
         raise
@@ -116,8 +120,9 @@ def calibrate_avatar(engine: Engine, settings: Settings) -> Capacity:
     if tiers and settings.tier not in engine.refiners:
         raise AvatarError(f"AVATAR_TIER={settings.tier} but this bundle has the tiers "
                           f"{', '.join(engine.refiners)}")
-    return calibrate(engine, seconds=settings.calibrate_s, duty=settings.capacity_duty,
-                     tiers=tiers)
+    engine.capacity = calibrate(engine, seconds=settings.calibrate_s,
+                                duty=settings.capacity_duty, tiers=tiers)
+    return engine.capacity
 
 
 class Avatars:

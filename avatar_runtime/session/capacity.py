@@ -112,7 +112,7 @@ def choose(costs: list[TierCost], *, fps: int = 25, duty: float = 0.3,
     pick = next((i for i, s in enumerate(streams) if s >= 1), len(costs) - 1)
     c, realtime = costs[pick], streams[pick] >= 1
     share = duty + (1.0 - duty) * min(max(idle_ratio, 0.0), 1.0)  # of a stream, per session
-    sessions = max(1, streams[pick], math.floor(streams[pick] / share + 1e-9)) if realtime else 1
+    sessions = max(1, math.floor(streams[pick] / share + 1e-9)) if realtime else 1
     return Capacity(c.tier, realtime, streams[pick], sessions, duty, idle_ratio, tuple(costs))
 
 

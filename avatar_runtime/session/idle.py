@@ -166,6 +166,8 @@ class IdleLoops:
                     return
                 loop.images[i] = fut.result()[0]  # type: ignore[index]
                 loop.done += 1
+                if loop.done == len(loop.params):  # shown as they are: nobody may write them
+                    loop.images.setflags(write=False)  # type: ignore[union-attr]
 
         for i in range(len(loop.params)):
             try:

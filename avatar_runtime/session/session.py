@@ -218,14 +218,15 @@ class AvatarSession:
         engine, period = self.engine, 1.0 / self.fps
         batch = max(1, engine.profile.batch)
         start = self.clock_start = loop.time()
-        # per batch: the render's future, its images (idle loop frames) or None (repeat)
-        pending: deque[tuple[list[TrackFrame], asyncio.Future | np.ndarray | None]] = deque()
+        # per batch: the render's future, its images (idle loop frames, read-only, not copied)
+        # or None (repeat)
+        pending: deque[tuple[list[TrackFrame], asyncio.Future | list | None]] = deque()
         last: np.ndarray | None = None
         try:
             while not self._closed:
                 # an idle loop's frames need no render: keep only one of them ahead, so speech
                 # said meanwhile starts a frame sooner (TTFF)
-                while len(pending) < (1 if pending and isinstance(pending[-1][1], np.ndarray)
+                while len(pending) < (1 if pending and isinstance(pending[-1][1], list)
                                       and self.realtime else PIPELINE_DEPTH):
                     behind = int((loop.time() - start) / period) + 1 - self.track.cursor
                     can_repeat = last is not None or any(f is not None for _, f in pending)
@@ -239,13 +240,13 @@ class AvatarSession:
                     frames = await asyncio.to_thread(self.track.advance, batch)
                     if all(tf.image is not None for tf in frames):
                         self.cached += len(frames)
-                        pending.append((frames, np.stack([tf.image for tf in frames])))
+                        pending.append((frames, [tf.image for tf in frames]))
                         continue
                     params = np.stack([tf.params for tf in frames])
                     deadline = start + frames[0].index * period if self.realtime else None
                     pending.append((frames, asyncio.wrap_future(engine.submit(params, deadline))))
                 frames, source = pending.popleft()
-                cached = isinstance(source, np.ndarray)
+                cached = isinstance(source, list)
                 images = source if source is None or cached else await source
                 for i, tf in enumerate(frames):
                     if self.realtime:
