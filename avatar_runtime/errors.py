@@ -18,8 +18,10 @@ WebSocket codes in one place. Messages are one sentence and name the file or inp
     ├── TextError                   text or timings cannot become visemes
     │   ├── TextInputError          empty, over-long or unusable text
     │   └── TimingError             phoneme/viseme timings are malformed (names the bad item)
-    └── TTSError                    speech synthesis failed
-        └── TTSUnavailableError     no TTS engine (names the packages to install)
+    ├── TTSError                    speech synthesis failed
+    │   └── TTSUnavailableError     no TTS engine (names the packages to install)
+    └── AudioError                  audio in cannot be decoded, or holds no speech to align
+        └── RecognizerUnavailableError  no speech recognizer (names the package to install)
 """
 
 from __future__ import annotations
@@ -114,3 +116,11 @@ class TTSError(AvatarError):
 
 class TTSUnavailableError(TTSError):
     """No speech engine can be loaded; the message names what to install."""
+
+
+class AudioError(AvatarError):
+    """Audio in cannot be used: undecodable, empty, silent, noise, too long, or unalignable."""
+
+
+class RecognizerUnavailableError(AudioError):
+    """Audio without a transcript needs the speech recognizer, which cannot be loaded."""
