@@ -111,5 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.add_middleware(CORSMiddleware, allow_origins=settings.allowed_origins,
                            allow_credentials=False, allow_methods=["GET", "POST", "DELETE"],
                            allow_headers=["Authorization", "Content-Type"], max_age=600)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    # say and render take audio: base64 is 4/3 of the bytes, plus the rest of the request
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes,
+                       large_bytes=settings.max_audio_bytes * 4 // 3 + settings.max_body_bytes,
+                       large_suffixes=("/say", "/say/audio", "/v1/render"))
     return app

@@ -26,9 +26,11 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from avatar_runtime.errors import (
+    AudioError,
     AvatarError,
     BundleError,
     ParameterError,
+    RecognizerUnavailableError,
     RenderError,
     TextError,
     TTSError,
@@ -93,6 +95,10 @@ class Unavailable(ApiError):
 
 def from_avatar_error(exc: AvatarError) -> ApiError:
     """The HTTP error for a runtime error: bad input is 422, missing engines and bundles 503."""
+    if isinstance(exc, RecognizerUnavailableError):
+        return Unavailable(str(exc), code="recognizer_unavailable")
+    if isinstance(exc, AudioError):
+        return Invalid(str(exc), code="invalid_audio")
     if isinstance(exc, TTSUnavailableError):
         return Unavailable(str(exc), code="tts_unavailable")
     if isinstance(exc, (ParameterError, TextError)):

@@ -32,19 +32,25 @@ async def send_json_error(send: Send, status: int, code: str, message: str) -> N
 
 
 class BodyLimit:
-    """Refuse HTTP request bodies over ``max_bytes`` with a JSON 413."""
+    """Refuse HTTP request bodies over ``max_bytes`` with a JSON 413; paths ending in one of
+    ``large_suffixes`` (the ones that take audio) may send ``large_bytes``."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    def __init__(self, app: ASGIApp, max_bytes: int, large_bytes: int = 0,
+                 large_suffixes: tuple[str, ...] = ()) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.large_bytes = max(large_bytes, max_bytes)
+        self.large_suffixes = large_suffixes
 
-    def _too_large(self) -> str:
-        return f"the request body is over the limit of {self.max_bytes} bytes"
+    def _too_large(self, limit: int) -> str:
+        return f"the request body is over the limit of {limit} bytes"
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        path = scope.get("path", "")
+        limit = self.large_bytes if path.endswith(self.large_suffixes) else self.max_bytes
         length = dict(scope.get("headers") or ()).get(b"content-length")
         if length is not None:
             try:
@@ -52,8 +58,8 @@ class BodyLimit:
             except ValueError:
                 await send_json_error(send, 400, "bad_request", "Content-Length is not a number")
                 return
-            if declared > self.max_bytes:
-                await send_json_error(send, 413, "payload_too_large", self._too_large())
+            if declared > limit:
+                await send_json_error(send, 413, "payload_too_large", self._too_large(limit))
                 return
         chunks, size, more = [], 0, True
         while more:
@@ -62,8 +68,8 @@ class BodyLimit:
                 return
             chunk = message.get("body", b"")
             size += len(chunk)
-            if size > self.max_bytes:
-                await send_json_error(send, 413, "payload_too_large", self._too_large())
+            if size > limit:
+                await send_json_error(send, 413, "payload_too_large", self._too_large(limit))
                 return
             chunks.append(chunk)
             more = message.get("more_body", False)

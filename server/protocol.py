@@ -208,9 +208,9 @@ _MODELS: dict[str, type[BaseModel]] = {"interrupt": Interrupt, "set_style": SetS
                                        "ping": Ping}
 
 
-def parse_client(text: str, *, tts: bool = False) -> ClientMessage:
+def parse_client(text: str, *, tts: bool = True) -> ClientMessage:
     """One client text message; a ``say`` of text without its own ``tts`` takes ``tts`` (the
-    session's).
+    session's: on unless the session was created with ``"tts": false``).
 
     Raises:
         StreamClose: 1008 for anything that is not a JSON object with a known ``type``.
@@ -227,8 +227,8 @@ def parse_client(text: str, *, tts: bool = False) -> ClientMessage:
     kind = data["type"]
     if kind == "say":
         rest = {k: v for k, v in data.items() if k not in ("type", "request_id")}
-        if tts and "text" in rest and "tts" not in rest:
-            rest["tts"] = True
+        if not tts and "text" in rest and "tts" not in rest:
+            rest["tts"] = False
         request_id = data.get("request_id")
         if request_id is not None and (not isinstance(request_id, str) or len(request_id) > 64):
             raise ValueError("request_id must be a string of at most 64 characters")

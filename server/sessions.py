@@ -102,7 +102,7 @@ class SessionManager:
                               retry_after_s=RETRY_AFTER_S)
         self.rate.hit(key)
 
-    def create(self, key: str, avatar: Avatar, *, style: Any = None, tts: bool = False,
+    def create(self, key: str, avatar: Avatar, *, style: Any = None, tts: bool = True,
                sidecar: bool = False, video_format: str = "rgba") -> tuple[ServerSession, str]:
         """A new session and its stream ticket (``admit`` first; style errors raise here)."""
         self.admit(key)

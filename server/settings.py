@@ -102,6 +102,10 @@ class Settings(BaseSettings):
     """Longest utterance, however it is given (text, timings or TTS)."""
     max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = 256 * 1024
     """Largest REST request body; larger gets a JSON 413."""
+    max_audio_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 8 * 2**20
+    """Largest encoded audio of one ``say`` (REST: JSON base64 or multipart); its body may be
+    this, base64-encoded, plus ``max_body_bytes``. Its length is capped by
+    ``max_utterance_s``."""
     ws_max_message_bytes: Annotated[int, Field(ge=1024, le=2**24)] = 65536
     """Largest WebSocket message a client may send (uvicorn closes 1009 above it)."""
     ticket_ttl_s: Annotated[float, Field(gt=0, le=600)] = 30.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from avatar_runtime.audio.tts import EspeakTTS, Speech
 from avatar_runtime.render.head import HeadModel
 
 
@@ -46,3 +47,18 @@ def tiny_bundle(tmp_path_factory):
     root = tmp_path_factory.mktemp("bundles") / "tiny"
     build_tiny_bundle(root)
     return root
+
+
+SPEECH_SENTENCE = "Please bring the blue map to the meeting tomorrow."
+"""What the ``speech`` fixture says (``tests/speech``)."""
+
+
+@pytest.fixture(scope="session")
+def tts() -> EspeakTTS:
+    return EspeakTTS()
+
+
+@pytest.fixture(scope="session")
+def speech(tts) -> Speech:
+    """A sentence in espeak-ng's en-us+f3 variant (not the aligner's own voice)."""
+    return tts.synthesize(SPEECH_SENTENCE, voice="en-us+f3", rate=0.9, pitch=65)

@@ -189,6 +189,13 @@ class Engine:
                 self._tts = EspeakTTS(max_chars=self.frontend.max_chars)
             return self._tts
 
+    @property
+    def aligner(self) -> Any:
+        """The process's ``speech.Aligner`` (for audio input), made on first use."""
+        from avatar_runtime.speech import default_aligner
+
+        return default_aligner()
+
     def z_style(self, style: StyleValue | None) -> np.ndarray:
         """The (128,) float32 ``z_style`` of ``style`` (None: the bundle's default preset; for a
         bundle without presets, zeros, the style encoder's prior mean).

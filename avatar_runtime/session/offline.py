@@ -55,8 +55,10 @@ def iter_offline(engine: Engine, utterance: Utterance | str | dict, *, seed: int
             ``max_duration_s``.
     """
     utt = parse_model(Utterance, utterance, "utterance")
-    tts = engine.tts if utt.tts else None
-    timeline = resolve_timeline(utt, engine.frontend, tts, max_duration_s=max_duration_s)
+    tts = engine.tts if utt.spoken else None
+    aligner = engine.aligner if utt.audio is not None else None
+    timeline = resolve_timeline(utt, engine.frontend, tts, max_duration_s=max_duration_s,
+                                aligner=aligner)
     style = utt.style
     if style is not None:
         styles, times = style_keyframes(engine, style)

@@ -147,9 +147,10 @@ class AvatarSession:
             styles, times = style_keyframes(engine, utt.style)
         else:
             styles, times = self.track.style[None], [0.0]
-        tts = engine.tts if utt.tts else None
+        tts = engine.tts if utt.spoken else None
+        aligner = engine.aligner if utt.audio is not None else None
         timeline = await asyncio.get_running_loop().run_in_executor(None, lambda: resolve_timeline(
-            utt, engine.frontend, tts, max_duration_s=self.max_duration_s))
+            utt, engine.frontend, tts, max_duration_s=self.max_duration_s, aligner=aligner))
         self._check_open()
         uid = uuid.uuid4().hex[:12]
         self._said[uid] = said

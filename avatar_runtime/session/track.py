@@ -263,15 +263,21 @@ class Track:
         return out
 
     def _audio(self, seg: Segment, local: int) -> tuple[np.ndarray, int] | None:
-        """(samples, rate) of the TTS audio during frame ``local`` of an utterance, or None."""
+        """(samples, rate) of the utterance's audio during frame ``local``, or None without
+        audio. Every frame of the utterance gets its ``rate / fps`` samples: the lead and trail
+        slots carry silence and the last chunk of speech is padded with it."""
         tl = seg.timeline
         if tl is None or tl.speech is None:
             return None
-        sr, j = tl.speech.sample_rate_hz, local - tl.speech_start
+        pcm, sr, j = tl.speech.pcm, tl.speech.sample_rate_hz, local - tl.speech_start
         a, b = round(j * sr / tl.fps), round((j + 1) * sr / tl.fps)
-        if j < 0 or a >= len(tl.speech.pcm):
-            return None
-        return tl.speech.pcm[a:b], sr
+        if 0 <= a and b <= len(pcm):
+            return pcm[a:b], sr
+        out = np.zeros(b - a, np.int16)
+        lo, hi = max(a, 0), min(b, len(pcm))
+        if hi > lo:
+            out[lo - a:hi - a] = pcm[lo:hi]
+        return out, sr
 
 
 def _smoothstep(x: float) -> float:

@@ -1,18 +1,22 @@
 """What a session is asked to say: the ``Utterance`` and ``Style`` models, and their resolution.
 
-An utterance is exactly one of: ``text`` (through the text frontend, or spoken by the TTS engine
-when ``tts`` is on), ``phonemes`` (format (a) of ``avatar_runtime.text.timings``), ``visemes``
-(format (e)), ``polly_marks`` (b), ``azure_visemes`` (c) or ``textgrid`` (d). Its style is a
+An utterance is exactly one of: ``text`` (spoken by the TTS engine, or through the text frontend
+in silence when ``tts`` is False), ``audio`` (the user's own speech, aligned by
+``avatar_runtime.speech``, optionally with its ``transcript``), ``phonemes`` (format (a) of
+``avatar_runtime.text.timings``), ``visemes`` (format (e)), ``polly_marks`` (b),
+``azure_visemes`` (c) or ``textgrid`` (d). Its style is a
 preset name, a 128-d ``z_style``, a point of the 2-D style space, or keyframes ``(t_s, style)``
 blended linearly over time. These pydantic models are the boundary: the server's request bodies
 are built from them, so a bad request fails here with a clear message and never reaches a model.
 
 ``resolve_timeline`` turns an utterance into the per-frame viseme IDs (lead and trail silence
-included) and, with TTS, the speech whose PCM the frames follow.
+included) and, with TTS or audio, the speech whose PCM the frames follow.
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
 from dataclasses import dataclass
 from typing import Annotated, Any
 
@@ -38,7 +42,12 @@ LEAD_S = 0.2
 """Silence before the speech: the mouth starts closed, so entering speech needs no jump."""
 TRAIL_S = 0.2
 """Silence after the speech, for the same reason at its end."""
-INPUT_FIELDS = ("text", "phonemes", "visemes", "polly_marks", "azure_visemes", "textgrid")
+INPUT_FIELDS = ("text", "audio", "phonemes", "visemes", "polly_marks", "azure_visemes",
+                "textgrid")
+AUDIO_RATE_HZ = 22050
+"""The rate a session streams a user's own audio at (espeak-ng's, so one session has one)."""
+MAX_AUDIO_B64 = 24 * 2**20
+"""Longest base64 ``audio`` string (``decode.MAX_AUDIO_BYTES`` of audio, encoded)."""
 
 STYLE_LIMIT = 100.0
 """Largest magnitude of one ``z_style`` or style-point component: styles live near the prior
@@ -125,6 +134,11 @@ class Utterance(BaseModel):
     model_config = _CONFIG
 
     text: Annotated[str, Field(min_length=1, max_length=20_000)] | None = None
+    audio: Annotated[str, Field(min_length=1, max_length=MAX_AUDIO_B64)] | None = None
+    """Speech, base64: WAV, FLAC, MP3, Ogg or WebM Opus, AAC/M4A (read by content). The mouth
+    follows it and the session streams it back, resampled; espeak does not speak."""
+    transcript: Annotated[str, Field(min_length=1, max_length=20_000)] | None = None
+    """What ``audio`` says, if known: alignment is then forced, and better."""
     phonemes: list[dict[str, Any]] | None = None
     """``[{"phoneme", "start_s", "end_s"}]``, ARPAbet or IPA."""
     visemes: list[dict[str, Any]] | None = None
@@ -137,8 +151,9 @@ class Utterance(BaseModel):
     """A Praat TextGrid with a phones tier."""
     style: Style | None = None
     """None: the session's current style."""
-    tts: bool = False
-    """Speak ``text`` with the TTS engine: the frames follow its audio, which is sent too."""
+    tts: bool | None = None
+    """Speak ``text`` with the TTS engine: the frames follow its audio, which is sent too. None
+    (the default): speak it; False: the face moves in silence."""
     voice: Annotated[str, Field(min_length=1, max_length=40)] = "en-us"
     rate: Annotated[float, Field(ge=0.5, le=2.0)] = 1.0
     """Speaking-rate factor."""
@@ -155,20 +170,30 @@ class Utterance(BaseModel):
             raise ValueError(f"an utterance needs exactly one of {', '.join(INPUT_FIELDS)}; "
                              f"got {', '.join(given) or 'none'}")
         if self.tts and self.text is None:
-            raise ValueError("tts needs text: timings come with their own audio")
+            raise ValueError("tts needs text: timings and audio come with their own audio")
+        if self.transcript is not None and self.audio is None:
+            raise ValueError("transcript goes with audio")
         return self
+
+    @property
+    def spoken(self) -> bool:
+        """Whether the TTS engine speaks this utterance (text, unless ``tts`` is False)."""
+        return self.text is not None and self.tts is not False
 
 
 @dataclass(frozen=True)
 class Timeline:
     """An utterance resolved to frames: ``visemes`` (T,) int64 at ``fps``; ``speech_start``
-    the frame where the speech (and the TTS audio) begins; ``speech`` the TTS output or None."""
+    the frame where the speech (and its audio) begins; ``speech`` the TTS output, or the user's
+    audio with its aligned phonemes, or None."""
 
     visemes: np.ndarray
     speech_start: int
     fps: int
     speech: Speech | None = None
     text: str = ""
+    alignment: str | None = None
+    """How the timings of a user's audio were found (``Alignment.method``); None otherwise."""
 
     @property
     def duration_s(self) -> float:
@@ -176,11 +201,12 @@ class Timeline:
 
 
 def resolve_timeline(utt: Utterance, frontend: TextFrontend, tts: TTSEngine | None = None, *,
-                     max_duration_s: float = 120.0) -> Timeline:
+                     max_duration_s: float = 120.0, aligner: Any = None) -> Timeline:
     """Per-frame visemes for ``utt``, with ``LEAD_S`` / ``TRAIL_S`` of silence around them.
 
     Raises:
         TextError / TimingError: the text or timings are bad (the message names the item).
+        AudioError: the audio cannot be decoded, holds no speech, or is too long.
         TTSUnavailableError: ``tts`` is asked for but no engine was given.
     """
     from avatar_runtime.errors import TTSUnavailableError
@@ -188,7 +214,13 @@ def resolve_timeline(utt: Utterance, frontend: TextFrontend, tts: TTSEngine | No
     fps = frontend.fps
     limit = {"max_duration_s": max_duration_s}
     lead = frame_count(LEAD_S, fps)
-    if utt.text is not None and utt.tts:
+    if utt.audio is not None:
+        speech, method = _aligned_speech(utt, aligner, max_duration_s)
+        items = phonemes_to_visemes(speech.phonemes, **limit)
+        frames = sample_frames(items, fps=fps, duration_s=speech.duration_s, lead_s=LEAD_S,
+                               trail_s=TRAIL_S, **limit)
+        return Timeline(frames, lead, fps, speech, speech.text, method)
+    if utt.spoken:
         if tts is None:
             raise TTSUnavailableError("this session has no TTS engine; create it with tts=True")
         speech = tts.synthesize(utt.text, voice=utt.voice, rate=utt.rate)
@@ -218,3 +250,20 @@ def resolve_timeline(utt: Utterance, frontend: TextFrontend, tts: TTSEngine | No
     frames = sample_frames(items, fps=fps, lead_s=LEAD_S, trail_s=TRAIL_S, **limit)
     return Timeline(frames, lead, fps)
 
+
+
+def _aligned_speech(utt: Utterance, aligner: Any, max_duration_s: float) -> tuple[Speech, str]:
+    """The user's audio as ``Speech``: decoded, aligned, resampled to ``AUDIO_RATE_HZ``."""
+    from avatar_runtime.errors import AudioError
+    from avatar_runtime.speech.decode import decode_audio
+
+    if aligner is None:
+        raise AudioError("this session has no aligner for audio input")
+    try:
+        data = base64.b64decode(utt.audio or "", validate=True)
+    except (binascii.Error, ValueError):
+        raise AudioError("audio must be base64 (RFC 4648, no line breaks)") from None
+    audio = decode_audio(data, AUDIO_RATE_HZ, max_s=max_duration_s)
+    found = aligner.align(audio, utt.transcript)
+    return Speech(audio.pcm, audio.sample_rate_hz, found.phonemes, audio.duration_s,
+                  found.transcript), found.method

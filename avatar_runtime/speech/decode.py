@@ -25,9 +25,11 @@ MIN_RATE_HZ, MAX_RATE_HZ = 8000, 96000
 """Sample rates a caller may declare for raw PCM."""
 SILENT_DBFS = -50.0
 """Audio whose loudest 10 ms stays below this level is silence."""
-NOISE_FLATNESS = 0.45
-"""Median spectral flatness of the loud frames above which a signal is noise, not speech
-(white noise is ~0.56 on this measure, espeak-ng and flite voices 0.02-0.15)."""
+FLATNESS_HZ = 16000
+NOISE_FLATNESS = 0.25
+"""Median spectral flatness of the loud frames above which a signal is noise, not speech:
+white noise scores 0.56-0.59 on this measure at any rate, a 4-tap low-passed noise 0.32, the
+espeak-ng and flite voices 0.001-0.032."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,17 +147,21 @@ def frame_levels(pcm: np.ndarray, rate_hz: int, hop_s: float = 0.01) -> np.ndarr
     return 20.0 * np.log10(np.maximum(rms, 1e-6))
 
 
-def spectral_flatness(pcm: np.ndarray, rate_hz: int, levels: np.ndarray) -> float:
-    """Median spectral flatness (geometric / arithmetic mean of the power spectrum) of the
-    frames within 20 dB of the loudest."""
-    hop = max(1, round(rate_hz * 0.01))
-    win = 2 * hop
-    loud = np.flatnonzero(levels > levels.max() - 20.0)
-    loud = loud[(loud + 2) * hop <= len(pcm)][:2000]
-    if loud.size == 0:
+def spectral_flatness(pcm: np.ndarray, rate_hz: int) -> float:
+    """Median spectral flatness (geometric / arithmetic mean of the power) over 100-3800 Hz, the
+    band every source has (telephone audio included), of the 20 ms frames within 20 dB of the
+    loudest; at 16 kHz, so a signal's rate does not change the figure."""
+    x = resample(pcm, rate_hz, FLATNESS_HZ)
+    win = FLATNESS_HZ // 50
+    n = len(x) // win
+    if n == 0:
         return 0.0
-    x = np.stack([pcm[i * hop: i * hop + win] for i in loud]).astype(np.float32)
-    power = np.abs(np.fft.rfft(x * np.hanning(win), axis=1)) ** 2 + 1e-10
+    frames = x[: n * win].astype(np.float32).reshape(n, win)
+    level = np.sqrt(np.mean(frames * frames, axis=1)) + 1e-3
+    loud = frames[20 * np.log10(level) > 20 * np.log10(level.max()) - 20.0][:1000]
+    power = np.abs(np.fft.rfft(loud * np.hanning(win), axis=1)) ** 2 + 1e-10
+    freqs = np.fft.rfftfreq(win, 1.0 / FLATNESS_HZ)
+    power = power[:, (freqs >= 100) & (freqs <= 3800)]
     flat = np.exp(np.mean(np.log(power), axis=1)) / np.mean(power, axis=1)
     return float(np.median(flat))
 
@@ -173,7 +179,7 @@ def check_speech(audio: Audio) -> None:
     levels = frame_levels(audio.pcm, audio.sample_rate_hz)
     if levels.max() < SILENT_DBFS:
         raise AudioError(f"the audio is silent (its loudest 10 ms is {levels.max():.0f} dBFS)")
-    flat = spectral_flatness(audio.pcm, audio.sample_rate_hz, levels)
+    flat = spectral_flatness(audio.pcm, audio.sample_rate_hz)
     if flat > NOISE_FLATNESS:
         raise AudioError(f"the audio sounds like noise, not speech (spectral flatness "
                          f"{flat:.2f}, speech stays under {NOISE_FLATNESS})")

@@ -7,13 +7,17 @@ another key's session is a 404.
 
 from __future__ import annotations
 
+import base64
+import json
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Path, Request, Response
+from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile
 from pydantic import BaseModel, ConfigDict, Field
 
 from avatar_runtime.session import Style, Utterance
+from avatar_runtime.session.session import parse_model
 from server.deps import AUTH, Key, State, errors
+from server.errors import Invalid
 from server.protocol import CloseCode, StreamClose
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"])
@@ -31,9 +35,9 @@ class CreateSession(BaseModel):
     the colour); docs/protocol.md."""
     style: Style | None = None
     """The style the session starts in; default: the avatar's default preset."""
-    tts: bool = False
+    tts: bool = True
     """Speak text utterances with the built-in TTS (audio is streamed) unless one says
-    otherwise."""
+    otherwise; False: text moves the face in silence."""
     sidecar: bool = False
     """Also send, before each video frame, a ``frame`` text message with the frame's animation
     parameters ``[x_mouth | x_eyes | x_pose]`` (518) and its viseme as OVR, Azure and Polly
@@ -66,6 +70,11 @@ class SayResult(BaseModel):
     """Video frames the utterance will stream (``duration_s`` x fps)."""
     visemes: list[int]
     """The viseme ID of each frame (OVR-15 order)."""
+    alignment: str | None = None
+    """For audio: how its timings were found (``auto`` runs sphinx, else warp; ``words+...``
+    without a transcript); docs/speech.md."""
+    transcript: str | None = None
+    """For audio: the transcript given, or the words recognised in it."""
 
 
 class InterruptRequest(BaseModel):
@@ -106,18 +115,47 @@ async def get(state: State, key: Key, session_id: SessionId) -> dict[str, Any]:
 
 
 @router.post("/{session_id}/say", response_model=SayResult,
-             summary="Queue an utterance: exactly one of text, phonemes, visemes, polly_marks, "
-                     "azure_visemes, textgrid; optional style and tts",
-             responses=errors(*AUTH, 404, 409, 503))
+             summary="Queue an utterance: exactly one of text, audio (base64, optional "
+                     "transcript), phonemes, visemes, polly_marks, azure_visemes, textgrid; "
+                     "optional style and tts", responses=errors(*AUTH, 404, 409, 413, 503))
 async def say(state: State, key: Key, session_id: SessionId, body: Utterance) -> Any:
     session = state.manager.get(session_id, key)
-    if session.tts and body.text is not None and "tts" not in body.model_fields_set:
-        body = body.model_copy(update={"tts": True})
+    if not session.tts and body.text is not None and body.tts is None:
+        body = body.model_copy(update={"tts": False})
+    return await _say(session, body)
+
+
+@router.post("/{session_id}/say/audio", response_model=SayResult,
+             summary="Queue speech audio uploaded as multipart/form-data (any container; "
+                     "optional transcript and style)", responses=errors(*AUTH, 404, 409, 413, 503))
+async def say_audio(state: State, key: Key, session_id: SessionId,
+                    audio: Annotated[UploadFile, File(description="speech: WAV, FLAC, MP3, "
+                                                      "Ogg/WebM Opus, AAC/M4A")],
+                    transcript: Annotated[str | None, Form(max_length=20_000)] = None,
+                    style: Annotated[str | None, Form(max_length=8192,
+                                                      description="a preset name or a style "
+                                                      "as JSON")] = None) -> Any:
+    session = state.manager.get(session_id, key)
+    data = await audio.read()
+    fields: dict[str, Any] = {"audio": base64.b64encode(data).decode("ascii")}
+    if transcript is not None and transcript.strip():
+        fields["transcript"] = transcript
+    if style is not None:
+        try:
+            fields["style"] = json.loads(style) if style.lstrip()[:1] in ("{", "[") else style
+        except json.JSONDecodeError:
+            raise Invalid("style is neither a preset name nor JSON") from None
+    return await _say(session, parse_model(Utterance, fields, "utterance"))
+
+
+async def _say(session: Any, body: Utterance) -> SayResult:
     session.touch()
     uid = await session.runtime.say(body)
-    timeline = session.runtime.timelines[uid]
-    return SayResult(utterance_id=uid, duration_s=timeline.duration_s,
-                     frames=len(timeline.visemes), visemes=timeline.visemes.tolist())
+    tl = session.runtime.timelines[uid]
+    audio = body.audio is not None
+    return SayResult(utterance_id=uid, duration_s=tl.duration_s, frames=len(tl.visemes),
+                     visemes=tl.visemes.tolist(), alignment=tl.alignment,
+                     transcript=tl.text if audio else None)
 
 
 @router.post("/{session_id}/interrupt", summary="Stop one utterance, or all",

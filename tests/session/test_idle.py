@@ -9,7 +9,7 @@ import asyncio
 import numpy as np
 import pytest
 
-from avatar_runtime.session import AvatarSession, Event
+from avatar_runtime.session import AvatarSession, Event, VideoFrame
 from avatar_runtime.session.idle import seamless
 
 pytestmark = pytest.mark.gl
@@ -51,6 +51,8 @@ def played(engine):
                 if isinstance(item, Event):
                     if item.kind == "ended":
                         ended = len(frames)
+                    continue
+                if not isinstance(item, VideoFrame):  # the speech's audio chunks
                     continue
                 frames.append(item)
                 if len(frames) == 30:

@@ -1,4 +1,5 @@
-"""Fixtures for the speech tests: espeak-ng speech and the same audio in every container."""
+"""Helpers for the speech tests: the same audio in every container (the ``tts`` and ``speech``
+fixtures are in ``tests/conftest.py``, shared with the server tests)."""
 
 from __future__ import annotations
 
@@ -6,11 +7,10 @@ import io
 
 import av
 import numpy as np
-import pytest
 
-from avatar_runtime.audio.tts import EspeakTTS, Speech
+from tests.conftest import SPEECH_SENTENCE as SENTENCE
 
-SENTENCE = "Please bring the blue map to the meeting tomorrow."
+__all__ = ["CONTAINERS", "SENTENCE", "encode"]
 CONTAINERS = {  # name -> (container format, codec, sample rate)
     "wav": ("wav", "pcm_s16le", 22050),
     "flac": ("flac", "flac", 22050),
@@ -36,14 +36,3 @@ def encode(pcm: np.ndarray, rate: int, name: str) -> bytes:
             c.mux(stream.encode(f))
         c.mux(stream.encode(None))
     return buf.getvalue()
-
-
-@pytest.fixture(scope="session")
-def tts() -> EspeakTTS:
-    return EspeakTTS()
-
-
-@pytest.fixture(scope="session")
-def speech(tts) -> Speech:
-    """A sentence in espeak-ng's en-us+f3 variant (not the aligner's own voice)."""
-    return tts.synthesize(SENTENCE, voice="en-us+f3", rate=0.9, pitch=65)
