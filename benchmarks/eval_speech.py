@@ -164,6 +164,8 @@ def main() -> None:
     ap.add_argument("--sentences", type=int, default=len(SENTENCES))
     ap.add_argument("--bundle", default="avatars/default")
     ap.add_argument("--json")
+    ap.add_argument("--methods", default=",".join(m for m, _ in METHODS),
+                    help="comma-separated subset of the methods")
     args = ap.parse_args()
     print(machine_line())
     tts = EspeakTTS()
@@ -177,6 +179,8 @@ def main() -> None:
     results = {}
     for engine, items in takes.items():
         for method, with_text in METHODS:
+            if method not in args.methods.split(","):
+                continue
             errs, agree, frames, lip, lip_closed, cpu, audio_s, failed = [], 0, 0, [], [], 0, 0, 0
             used: Counter[str] = Counter()
             for text, data, truth in items:

@@ -32,6 +32,7 @@ from pydantic import ValidationError
 from avatar_runtime.bundle.loader import Bundle
 from avatar_runtime.errors import AvatarError, ParameterError
 from avatar_runtime.session.engine import Engine
+from avatar_runtime.session.feeds import AudioFeed, TextFeed
 from avatar_runtime.session.frames import (
     MAX_BACKLOG,
     AudioChunk,
@@ -42,11 +43,15 @@ from avatar_runtime.session.frames import (
 )
 from avatar_runtime.session.track import Track, TrackFrame
 from avatar_runtime.session.utterance import Style, Timeline, Utterance, resolve_timeline
+from avatar_runtime.text.sentences import split_sentences
 
 KEEP_TIMELINES = 64
 """Timelines kept for ``timelines`` (the most recent utterances)."""
 PIPELINE_DEPTH = 2
 """Batches in flight: one being refined while the next is decoded and rasterized."""
+FEED_MARGIN_S = 0.08
+"""An open utterance's next frame is waited for until this long before its slot (its render
+time); then it is silence (``GrowingClip``)."""
 
 
 def parse_model(model: type, value: Any, what: str) -> Any:
@@ -116,6 +121,9 @@ class AvatarSession:
         """Frames shown from the style's idle loop, not rendered."""
         self.ttff_ms: list[float] = []
         """say() -> first frame of each utterance, in ms."""
+        self._feeds: dict[str, Any] = {}
+        self.fed = asyncio.Event()
+        """Set when an open utterance gets a part or ends (the producer's wake-up)."""
         self.clock_start: float | None = None
         """The event-loop time of pts 0: frame pts is released at ``clock_start + pts / fps``."""
 
@@ -147,6 +155,12 @@ class AvatarSession:
             styles, times = style_keyframes(engine, utt.style)
         else:
             styles, times = self.track.style[None], [0.0]
+        loop = asyncio.get_running_loop()
+        if utt.text is not None and len(times) == 1:
+            pieces = [utt.text] if utt.more else await loop.run_in_executor(
+                None, lambda: split_sentences(utt.text, max_chars=engine.frontend.max_chars))
+            if utt.more or len(pieces) > 1:  # spoken sentence by sentence, as they come
+                return await self._say_growing(utt, pieces, styles[0], said)
         tts = engine.tts if utt.spoken else None
         aligner = engine.aligner if utt.audio is not None else None
         timeline = await asyncio.get_running_loop().run_in_executor(None, lambda: resolve_timeline(
@@ -154,19 +168,111 @@ class AvatarSession:
         self._check_open()
         uid = uuid.uuid4().hex[:12]
         self._said[uid] = said
-        self.timelines[uid] = timeline
-        while len(self.timelines) > KEEP_TIMELINES:
-            self.timelines.pop(next(iter(self.timelines)))
+        self._keep(uid, timeline)
         self.track.enqueue(uid, timeline, styles, times)
         if self._reading:
             self._start()
         return uid
 
+    async def _say_growing(self, utt: Utterance, pieces: list[str], z: np.ndarray,
+                           said: float) -> str:
+        """Long text (``pieces``, split up front) or an open one (``utt.more``)."""
+        uid = uuid.uuid4().hex[:12]
+        feed = TextFeed(self, uid, z, utt)
+        self._said[uid] = said
+        self._feeds[uid] = feed  # interruptible from here on
+        if utt.more:
+            await feed.push(utt.text or "")
+            return uid
+        try:
+            await feed.speak(pieces)
+        except BaseException:
+            feed.finish()  # what was queued ends cleanly
+            raise
+        finally:
+            self._feeds.pop(uid, None)
+        self._keep(uid, feed.finish())
+        return uid
+
+    async def append(self, utterance_id: str, text: str) -> None:
+        """More text for an open utterance (``say`` with ``more``); speaks what it completes.
+
+        Raises:
+            ParameterError: no open text utterance ``utterance_id``.
+            TextError / TTSError: as ``say`` (the utterance stays open).
+        """
+        feed = self._feed(utterance_id, TextFeed)
+        if not feed.utt.more:
+            raise ParameterError(f"utterance {utterance_id!r} is not open for more text")
+        await feed.push(text)
+
+    async def open_audio(self, fmt: str = "pcm_s16le", sample_rate_hz: int = 16000, *,
+                         style: Any = None) -> str:
+        """Open a live-audio utterance; feed it with ``feed_audio`` and close it with ``end``.
+        The face follows the audio with at most ``speech.live.MAX_LAG_S`` of lookahead.
+
+        Raises:
+            AudioError: an unknown format or rate.
+            RecognizerUnavailableError: no PocketSphinx.
+        """
+        self._check_open()
+        z = style_keyframes(self.engine, parse_model(Style, style, "style"))[0][-1] \
+            if style is not None else self.track.style
+        uid = uuid.uuid4().hex[:12]
+        loop = asyncio.get_running_loop()
+        self._feeds[uid] = await loop.run_in_executor(None, lambda: AudioFeed(
+            self, uid, z, fmt=fmt, sample_rate_hz=sample_rate_hz))
+        return uid
+
+    async def feed_audio(self, utterance_id: str, data: bytes) -> None:
+        """One chunk of an open live-audio utterance (PCM bytes or one Opus packet)."""
+        feed = self._feed(utterance_id, AudioFeed)
+        if feed.first_chunk is None:
+            feed.first_chunk = self._said[utterance_id] = time.perf_counter()
+        await feed.push(data)
+
+    async def end(self, utterance_id: str) -> Timeline:
+        """Close an open utterance: it ends after what it has; returns its timeline."""
+        self._check_open()
+        feed = self._feeds.get(utterance_id)
+        if feed is None or (isinstance(feed, TextFeed) and not feed.utt.more):
+            raise ParameterError(f"no open utterance {utterance_id[:32]!r}")
+        del self._feeds[utterance_id]
+        if isinstance(feed, AudioFeed) and feed.first_chunk is None:
+            self._said[utterance_id] = time.perf_counter()
+        timeline = await feed.end()
+        self._keep(utterance_id, timeline)
+        return timeline
+
+    def _feed(self, uid: str, kind: type) -> Any:
+        self._check_open()
+        feed = self._feeds.get(uid)
+        if not isinstance(feed, kind):
+            what = "text" if kind is TextFeed else "live-audio"
+            raise ParameterError(f"no open {what} utterance {uid[:32]!r}")
+        return feed
+
+    def _opened(self, uid: str) -> None:
+        """A feed queued its utterance: the producer runs if there is a reader."""
+        if self._reading:
+            self._start()
+
+    def _keep(self, uid: str, timeline: Timeline) -> None:
+        self.timelines[uid] = timeline
+        while len(self.timelines) > KEEP_TIMELINES:
+            self.timelines.pop(next(iter(self.timelines)))
+
     async def interrupt(self, utterance_id: str | None = None) -> list[str]:
         """Stop one utterance (None or ``"all"``: the one playing and all queued); returns the
         ids stopped. The face settles into idle within ``BLEND_FRAMES``."""
         self._check_open()
-        return self.track.interrupt(None if utterance_id in (None, "all") else utterance_id)
+        stopped = self.track.interrupt(None if utterance_id in (None, "all") else utterance_id)
+        for uid in list(self._feeds):  # open ones too, even before their first part
+            if utterance_id in (None, "all") or uid == utterance_id:
+                self._feeds.pop(uid).cancel()
+                if uid not in stopped:
+                    stopped.append(uid)
+        return stopped
 
     async def set_style(self, style: Any) -> None:
         """The session's style: what idle shows (blended in) and what later utterances without
@@ -237,6 +343,7 @@ class AvatarSession:
                         pending.append((await asyncio.to_thread(self.track.advance, behind),
                                         None))
                         continue
+                    await self._wait_for_feed(loop, start, period)
                     # off the loop: every 25 frames this runs the animation net (~3 ms)
                     frames = await asyncio.to_thread(self.track.advance, batch)
                     if all(tf.image is not None for tf in frames):
@@ -273,6 +380,25 @@ class AvatarSession:
                     source.cancel()
             self._queue.close()
 
+    async def _wait_for_feed(self, loop: asyncio.AbstractEventLoop, start: float,
+                             period: float) -> None:
+        """An open utterance whose next frame has not arrived: wait for it until just before
+        that frame must render (``FEED_MARGIN_S``); unpaced, until it comes or closes."""
+        clip = self.track.starving()
+        if clip is None:
+            return
+        deadline = start + self.track.cursor * period - FEED_MARGIN_S if self.realtime \
+            else float("inf")
+        while self.track.starving() is clip:
+            self.fed.clear()
+            left = deadline - loop.time()
+            if left <= 0:
+                return
+            try:
+                await asyncio.wait_for(self.fed.wait(), None if left == float("inf") else left)
+            except TimeoutError:
+                return
+
     def _emit(self, tf: TrackFrame, rgba: np.ndarray, *, repeated: bool = False,
               cached: bool = False) -> None:
         assert self._queue is not None
@@ -302,5 +428,8 @@ class AvatarSession:
                 pass
         if self._queue is not None:
             self._queue.close()
+        for feed in self._feeds.values():
+            feed.cancel()
+        self._feeds.clear()
         if self._owns_engine:
             await asyncio.get_running_loop().run_in_executor(None, self.engine.close)

@@ -30,6 +30,7 @@ import numpy as np
 from avatar_runtime.animation.animator import Animator, Motion
 from avatar_runtime.animation.motion import MotionBank
 from avatar_runtime.errors import ParameterError
+from avatar_runtime.session.growing import GrowingClip
 from avatar_runtime.session.utterance import Timeline
 from avatar_runtime.text.visemes import SIL
 
@@ -174,6 +175,30 @@ class Track:
         clip = self.clip(timeline.visemes, styles, times_s)
         return Segment("utterance", clip, -1, uid, timeline)
 
+    def open(self, uid: str, z_style: np.ndarray, *, rate_hz: int, max_frames: int,
+             first: np.ndarray, pcm: np.ndarray | None = None) -> GrowingClip:
+        """Queue an utterance that grows while it plays (``GrowingClip``), starting with the
+        part ``first`` (visemes) and its ``pcm``; returns the clip to append to."""
+        with self._lock:
+            motion = None
+            if self.motion is not None:
+                motion = self.motion.latents(z_style, max_frames, self.rng)
+            clip = GrowingClip(self.animator, z_style, motion, fps=self.fps, rate_hz=rate_hz,
+                               max_frames=max_frames)
+            clip.append(first, pcm)
+            self.queue.append(Segment("utterance", clip, -1, uid))
+            return clip
+
+    def starving(self) -> GrowingClip | None:
+        """The open clip the next frame would read past its known end, if any: the session
+        waits for its data rather than play silence at once."""
+        with self._lock:
+            cur = self.current
+            if cur.kind == "utterance" and isinstance(cur.clip, GrowingClip) \
+                    and not cur.clip.final and self.cursor - cur.start >= cur.clip.known:
+                return cur.clip
+            return None
+
     def play_now(self, uid: str, timeline: Timeline, styles: np.ndarray,
                  times_s: list[float]) -> None:
         """Start an utterance at the next frame with no blend (an offline render's first)."""
@@ -194,12 +219,16 @@ class Track:
         """Stop ``uid`` (None: the one playing and every queued one); returns the ids stopped.
         The one playing stops at the next frame and idle fades in."""
         with self._lock:
-            stopped = [s.uid for s in self.queue if uid is None or s.uid == uid]
+            gone = [s for s in self.queue if uid is None or s.uid == uid]
             self.queue = deque(s for s in self.queue if not (uid is None or s.uid == uid))
             cur = self.current
             if cur.kind == "utterance" and (uid is None or cur.uid == uid):
-                stopped.insert(0, cur.uid)
+                gone.insert(0, cur)
                 self._switch(self._idle(self.cursor), hold=True)
+            for seg in gone:
+                if isinstance(seg.clip, GrowingClip):
+                    seg.clip.finish()  # its feeder stops
+            stopped = [seg.uid for seg in gone]
             self._pending += [("interrupted", u) for u in stopped if u is not None]
             return [u for u in stopped if u is not None]
 
@@ -266,6 +295,9 @@ class Track:
         """(samples, rate) of the utterance's audio during frame ``local``, or None without
         audio. Every frame of the utterance gets its ``rate / fps`` samples: the lead and trail
         slots carry silence and the last chunk of speech is padded with it."""
+        if isinstance(seg.clip, GrowingClip):
+            a = seg.clip.audio(local)
+            return None if a is None else (a, seg.clip.rate_hz)
         tl = seg.timeline
         if tl is None or tl.speech is None:
             return None

@@ -149,6 +149,9 @@ class Utterance(BaseModel):
     """Azure viseme events ``[{"viseme_id", "audio_offset"}]``."""
     textgrid: str | None = None
     """A Praat TextGrid with a phones tier."""
+    more: bool = False
+    """Text only: more follows. The utterance stays open, speaks each sentence as it is
+    complete, and takes more text (``AvatarSession.append``) until ``end``."""
     style: Style | None = None
     """None: the session's current style."""
     tts: bool | None = None
@@ -173,6 +176,8 @@ class Utterance(BaseModel):
             raise ValueError("tts needs text: timings and audio come with their own audio")
         if self.transcript is not None and self.audio is None:
             raise ValueError("transcript goes with audio")
+        if self.more and self.text is None:
+            raise ValueError("more (an open utterance) goes with text")
         return self
 
     @property
@@ -267,3 +272,32 @@ def _aligned_speech(utt: Utterance, aligner: Any, max_duration_s: float) -> tupl
     found = aligner.align(audio, utt.transcript)
     return Speech(audio.pcm, audio.sample_rate_hz, found.phonemes, audio.duration_s,
                   found.transcript), found.method
+
+
+def speak_piece(piece: str, utt: Utterance, frontend: TextFrontend, tts: TTSEngine | None, *,
+                max_duration_s: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """One sentence of a long or streamed text: its visemes (no lead or trail) and, spoken,
+    its PCM at ``AUDIO_RATE_HZ`` (None in silence).
+
+    Raises:
+        TextError / TTSError / ParameterError: as ``resolve_timeline``.
+    """
+    fps, limit = frontend.fps, {"max_duration_s": max_duration_s}
+    if tts is None:
+        result = frontend.run(piece, rate=utt.rate)
+        if result.speech_s > max_duration_s:
+            raise ParameterError(f"a sentence takes {result.speech_s:.1f} s to say, longer than "
+                                 f"the limit of {max_duration_s:g} s")
+        return np.asarray(result.visemes), None
+    speech = tts.synthesize(piece, voice=utt.voice, rate=utt.rate)
+    if speech.duration_s > max_duration_s:
+        raise ParameterError(f"a sentence lasts {speech.duration_s:.1f} s, longer than the "
+                             f"limit of {max_duration_s:g} s")
+    items = phonemes_to_visemes(speech.phonemes, **limit)
+    frames = sample_frames(items, fps=fps, duration_s=speech.duration_s, **limit)
+    pcm = speech.pcm
+    if speech.sample_rate_hz != AUDIO_RATE_HZ:
+        from avatar_runtime.speech.decode import resample
+
+        pcm = resample(pcm, speech.sample_rate_hz, AUDIO_RATE_HZ)
+    return frames, pcm

@@ -10,7 +10,9 @@ Methods, named in ``Alignment.method``:
   diagonal, and only the speech spans (leading and trailing silence cut) are warped.
 * ``"sphinx"`` (a transcript): PocketSphinx's own forced alignment (``recognizer``). It needs a
   voice like the human speech it was trained on, and reports no path on espeak's.
-* ``"auto"`` (a transcript, the default): sphinx, and warp where sphinx finds no path; the
+* ``"auto"`` (a transcript, the default): PocketSphinx first recognises the words; where it
+  hears at least half of the transcript (``AUTO_MATCH``: a voice like the human speech it was
+  trained on) its alignment is used, else (or where it finds no path) the warp. The
   alignment's ``method`` says which ran.
 * ``"words"`` (no transcript, the default): PocketSphinx recognises the words, which are then
   aligned as a transcript would be (``words+sphinx`` or ``words+warp``).
@@ -23,6 +25,7 @@ their own locks.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +34,7 @@ from avatar_runtime.audio.tts import EspeakTTS, TTSEngine
 from avatar_runtime.errors import AudioError, ParameterError
 from avatar_runtime.speech.decode import Audio, check_speech, frame_levels, resample
 from avatar_runtime.speech.features import ANALYSIS_HZ, HOP_S, cost_matrix, dtw, mfcc, warp_times
-from avatar_runtime.speech.recognizer import Recognizer
+from avatar_runtime.speech.recognizer import Recognizer, transcript_words
 from avatar_runtime.text.frames import FPS, sample_frames
 from avatar_runtime.text.timings import TimedPhoneme, phonemes_to_visemes
 
@@ -39,6 +42,9 @@ WITH_TRANSCRIPT = ("auto", "sphinx", "warp")
 WITHOUT_TRANSCRIPT = ("words", "phones")
 SPAN_DB = 35.0
 """Frames within this many dB of the loudest belong to the speech span."""
+AUTO_MATCH = 0.5
+"""``auto`` trusts PocketSphinx's alignment when it recognises at least this share of the
+transcript's words in the audio (a voice like those it was trained on), else it warps."""
 TEMPO_TOLERANCE = 1.15
 """Spans differing by more than this factor get a second synthesis at the user's tempo."""
 
@@ -60,6 +66,14 @@ class Alignment:
         items = phonemes_to_visemes(self.phonemes, max_duration_s=self.duration_s + 1.0)
         return sample_frames(items, fps=fps, duration_s=self.duration_s,
                              max_duration_s=self.duration_s + 1.0)
+
+
+def word_match(said: list[str], heard: list[str]) -> float:
+    """Share of the words ``said`` that the recognizer ``heard``, in order (difflib)."""
+    if not said:
+        return 0.0
+    blocks = difflib.SequenceMatcher(a=said, b=heard, autojunk=False).get_matching_blocks()
+    return sum(b.size for b in blocks) / len(said)
 
 
 def speech_span(levels: np.ndarray, margin: int = 3) -> tuple[int, int]:
@@ -95,8 +109,8 @@ class Aligner:
     Args:
         tts: the espeak-ng engine the warp speaks the transcript with (default: made here).
         recognizer: PocketSphinx (default: made here, loaded on first use).
-        with_transcript: ``"auto"`` (sphinx, and warp where it finds no path), ``"sphinx"``
-            or ``"warp"``; also how recognised words are aligned.
+        with_transcript: ``"auto"`` (module docstring), ``"sphinx"`` or ``"warp"``; also how
+            recognised words are aligned (``auto``: sphinx, warp where it finds no path).
         without_transcript: ``"words"`` or ``"phones"``.
         voice: the espeak voice of the warp's synthesis.
     """
@@ -140,13 +154,17 @@ class Aligner:
                 raise AudioError("no speech was recognised in the audio; send its transcript")
             transcript = " ".join(w for w, _, _ in words)
             inner = self.with_transcript
+        if inner == "auto" and method != "words":
+            heard = [w for w, _, _ in self.recognizer.words(pcm)]
+            inner = "sphinx" if word_match(transcript_words(transcript), heard) >= AUTO_MATCH \
+                else "warp"
         if inner in ("auto", "sphinx"):
             phones = self.recognizer.align(pcm, transcript)
             if phones is not None:
                 used = "sphinx" if method != "words" else "words+sphinx"
                 return Alignment(_back_to_back([(p.phoneme, p.start_s) for p in phones],
                                                duration), duration, transcript, used)
-            if inner == "sphinx":
+            if inner == "sphinx" and method == "sphinx":
                 raise AudioError("PocketSphinx found no alignment of the transcript with this "
                                  "audio (a voice unlike human speech?); use the warp method")
         used = "warp" if method != "words" else "words+warp"

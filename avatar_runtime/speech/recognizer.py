@@ -31,6 +31,8 @@ FRAME_S = 0.01
 SPEED = {"maxhmmpf": 3000, "topn": 2}
 """Decoder settings: at most 3000 active HMMs per frame and 2 Gaussians; on the flite voices
 the words are the same as with the defaults in 0.6x the time."""
+POOL = 4
+"""Live-stream phone decoders kept for reuse."""
 INSTALL_HINT = "pip install 'pocketsphinx>=5,<6' (it ships its English models)"
 _FILLERS = {"<s>", "</s>", "<sil>", "[NOISE]", "SIL", "+NSN+", "+SPN+", "NSN", "SPN"}
 
@@ -45,8 +47,16 @@ def _module() -> Any:
     return pocketsphinx
 
 
-def _decode(decoder: Any, pcm: np.ndarray) -> None:
+def start(decoder: Any) -> None:
+    """Start an utterance with the feature state reset (``reinit_feat``, 0.5 ms): live CMN
+    would otherwise carry over from the audio decoded before, and the same audio would not
+    decode the same (setting the mean back with ``set_cmn`` is not enough)."""
+    decoder.reinit_feat()
     decoder.start_utt()
+
+
+def _decode(decoder: Any, pcm: np.ndarray) -> None:
+    start(decoder)
     decoder.process_raw(np.ascontiguousarray(pcm, "<i2").tobytes(), full_utt=True)
     decoder.end_utt()
 
@@ -73,6 +83,7 @@ class Recognizer:
         self._words: Any = None
         self._phones: Any = None
         self._align: Any = None
+        self._pool: list[Any] = []
 
     def _word_decoder(self) -> Any:
         if self._words is None:
@@ -92,13 +103,30 @@ class Recognizer:
                 out.append((word, s.start_frame * FRAME_S, (s.end_frame + 1) * FRAME_S))
         return out
 
+    @staticmethod
+    def _phone_decoder() -> Any:
+        ps = _module()
+        return ps.Decoder(allphone=ps.get_model_path("en-us/en-us-phone.lm.bin"),
+                          loglevel="FATAL", lw=2.0, beam=1e-20, pbeam=1e-20)
+
+    def live_decoder(self) -> Any:
+        """A phone decoder for one live stream alone (from the pool, else new: ~0.1 s)."""
+        with self._lock:
+            if self._pool:
+                return self._pool.pop()
+        return self._phone_decoder()
+
+    def return_decoder(self, decoder: Any) -> None:
+        """Give a live stream's decoder back (``POOL`` are kept)."""
+        with self._lock:
+            if len(self._pool) < POOL:
+                self._pool.append(decoder)
+
     def phones(self, pcm: np.ndarray) -> list[TimedPhoneme]:
         """Phone recognition with the shipped phone LM: ARPAbet phones and ``sil``."""
         with self._lock:
             if self._phones is None:
-                ps = _module()
-                self._phones = ps.Decoder(allphone=ps.get_model_path("en-us/en-us-phone.lm.bin"),
-                                          loglevel="FATAL", lw=2.0, beam=1e-20, pbeam=1e-20)
+                self._phones = self._phone_decoder()
             _decode(self._phones, pcm)
             segs = [(s.word, s.start_frame, s.end_frame + 1) for s in self._phones.seg()]
         return [_phone(w, a, b) for w, a, b in segs if b > a]

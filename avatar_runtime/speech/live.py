@@ -1,0 +1,213 @@
+"""Live audio: visemes for speech as it arrives, with a bounded lookahead.
+
+``LiveAligner`` runs PocketSphinx's phone recognition (``recognizer``, the shipped phone LM)
+incrementally: the audio is fed in fixed ``BLOCK_S`` blocks whatever sizes it arrives in, and
+after each block, every 25 fps frame whose centre lies ``MARGIN_S`` or more behind the audio
+decoded so far is committed from the current best hypothesis, never to change. A frame the
+hypothesis does not reach yet is committed anyway once it is ``MAX_LAG_S`` behind (as the
+phone before it, or silence). ``finish`` commits the rest from the final hypothesis. So the
+result depends on the audio alone, never on how it was chunked, and the lookahead (the delay a
+live face adds) is bounded by ``MAX_LAG_S``.
+
+``LiveAudio`` is the input side: raw PCM (s16le at a declared rate) or Opus packets, decoded
+and resampled with state kept across chunks, to the aligner's 16 kHz and the session's rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from avatar_runtime.errors import AudioError
+from avatar_runtime.speech.decode import check_rate
+from avatar_runtime.speech.recognizer import FRAME_S, RATE_HZ, Recognizer, start
+from avatar_runtime.text.visemes import SIL, phoneme_to_viseme
+
+BLOCK_S = 0.04
+MARGIN_S = 0.1
+"""A frame is committed once the audio decoded reaches this far past its centre..."""
+MAX_LAG_S = 0.2
+"""...or, whatever the hypothesis, this far."""
+FORMATS = ("pcm_s16le", "opus")
+MAX_PACKET_BYTES = 64 * 1024
+
+
+def _viseme(phone: str) -> int:
+    try:
+        return phoneme_to_viseme("sil" if phone.upper() in ("SIL", "+NSN+", "+SPN+") else phone)
+    except Exception:  # noqa: BLE001 - a filler the tables lack is silence
+        return SIL
+
+
+class LiveAligner:
+    """16 kHz int16 audio in, committed viseme frames out (module docstring).
+
+    Args:
+        recognizer: whose phone decoder this stream borrows (``Recognizer.live_decoder``).
+        fps: the frame rate of the visemes.
+    """
+
+    def __init__(self, recognizer: Recognizer, fps: int = 25) -> None:
+        self.recognizer, self.fps = recognizer, fps
+        self.decoder = recognizer.live_decoder()
+        start(self.decoder)
+        self._buf = np.zeros(0, np.int16)
+        self.fed = 0  # samples given to the decoder
+        self.committed: list[int] = []
+        self._last = SIL
+        self._open = True
+
+    def _segments(self) -> list[tuple[str, int, int]]:
+        return [(s.word, s.start_frame, s.end_frame + 1) for s in (self.decoder.seg() or [])]
+
+    def _label(self, segs: list[tuple[str, int, int]], k: int) -> int | None:
+        centre = int((k + 0.5) / self.fps / FRAME_S)
+        for word, a, b in reversed(segs):
+            if a <= centre < b:
+                return _viseme(word)
+        return None
+
+    def feed(self, pcm: np.ndarray) -> list[int]:
+        """Add 16 kHz samples; return the visemes of the frames this committed."""
+        block = round(BLOCK_S * RATE_HZ)
+        self._buf = np.concatenate([self._buf, np.asarray(pcm, np.int16).reshape(-1)])
+        out: list[int] = []
+        while len(self._buf) >= block:
+            chunk, self._buf = self._buf[:block], self._buf[block:]
+            self.decoder.process_raw(chunk.tobytes(), full_utt=False)
+            self.fed += block
+            out += self._commit(final=False)
+        return out
+
+    def _commit(self, *, final: bool) -> list[int]:
+        now = self.fed / RATE_HZ
+        segs = self._segments()
+        out = []
+        total = int(np.floor(now * self.fps + 1e-9)) if not final \
+            else int(np.ceil(now * self.fps - 1e-9))
+        k = len(self.committed)
+        while k < total:
+            centre = (k + 0.5) / self.fps
+            if not final and centre > now - MARGIN_S:
+                break
+            label = self._label(segs, k)
+            if label is None:
+                if not final and centre > now - MAX_LAG_S:
+                    break
+                label = self._last if final else SIL
+            self._last = label
+            self.committed.append(label)
+            out.append(label)
+            k += 1
+        return out
+
+    def finish(self) -> list[int]:
+        """Feed the rest, end the utterance and commit every remaining frame."""
+        if not self._open:
+            return []
+        if len(self._buf):
+            self.decoder.process_raw(self._buf.tobytes(), full_utt=False)
+            self.fed += len(self._buf)
+            self._buf = self._buf[:0]
+        self.decoder.end_utt()
+        self._open = False
+        out = self._commit(final=True)
+        self.recognizer.return_decoder(self.decoder)
+        return out
+
+    def close(self) -> None:
+        """Give the decoder back without committing (a stream cut off)."""
+        if self._open:
+            self._open = False
+            try:
+                self.decoder.end_utt()
+            finally:
+                self.recognizer.return_decoder(self.decoder)
+
+
+class _Resampler:
+    """Mono s16 at ``from_hz`` to ``to_hz``, keeping the filter's state across pushes."""
+
+    def __init__(self, from_hz: int, to_hz: int) -> None:
+        import av
+
+        self.from_hz, self.to_hz = from_hz, to_hz
+        self._r = av.AudioResampler(format="s16", layout="mono", rate=to_hz)
+        self._av = av
+
+    def push(self, pcm: np.ndarray | None) -> np.ndarray:
+        if pcm is None:
+            frames = self._r.resample(None)
+        else:
+            if pcm.size == 0:
+                return np.zeros(0, np.int16)
+            f = self._av.AudioFrame.from_ndarray(np.ascontiguousarray(pcm, np.int16)[None],
+                                                 format="s16", layout="mono")
+            f.sample_rate = self.from_hz
+            frames = self._r.resample(f)
+        out = [f.to_ndarray().reshape(-1) for f in frames]
+        return np.concatenate(out) if out else np.zeros(0, np.int16)
+
+
+class LiveAudio:
+    """A client's live audio: chunks in, (16 kHz for the aligner, ``out_hz`` to play) out.
+
+    Args:
+        fmt: ``"pcm_s16le"`` (mono samples at ``sample_rate_hz``) or ``"opus"`` (one packet
+            per chunk, 48 kHz).
+        sample_rate_hz: the declared rate of PCM (8-96 kHz; Opus: ignored, always 48 kHz).
+        out_hz: the session's audio rate.
+
+    Raises:
+        AudioError: an unknown format or a bad rate.
+    """
+
+    def __init__(self, fmt: str, sample_rate_hz: int, out_hz: int) -> None:
+        if fmt not in FORMATS:
+            raise AudioError(f"live audio is one of {', '.join(FORMATS)}, not {fmt!r}")
+        self.fmt = fmt
+        rate = 48000 if fmt == "opus" else check_rate(sample_rate_hz)
+        self.rate_hz = rate
+        self._to_asr, self._to_out = _Resampler(rate, RATE_HZ), _Resampler(rate, out_hz)
+        self._opus = None
+        if fmt == "opus":
+            import av
+
+            self._opus = av.CodecContext.create("libopus", "r")
+            self._opus.sample_rate, self._opus.layout = 48000, "mono"
+            self._packet = av.Packet
+        self.samples = 0
+
+    def decode(self, data: bytes) -> np.ndarray:
+        """One chunk as int16 mono at ``rate_hz``.
+
+        Raises:
+            AudioError: an odd byte count of PCM, an oversized or undecodable Opus packet.
+        """
+        if len(data) > MAX_PACKET_BYTES:
+            raise AudioError(f"an audio chunk may hold at most {MAX_PACKET_BYTES} bytes")
+        if self._opus is None:
+            if len(data) % 2:
+                raise AudioError("PCM s16le chunks hold whole 2-byte samples")
+            return np.frombuffer(data, "<i2").astype(np.int16)
+        import av
+
+        try:
+            frames = self._opus.decode(self._packet(data))
+        except (av.FFmpegError, ValueError) as err:
+            raise AudioError(f"an Opus packet cannot be decoded: {err}") from None
+        out = [f.to_ndarray().reshape(-1) for f in frames]
+        if not out:
+            return np.zeros(0, np.int16)
+        pcm = np.concatenate(out)
+        if pcm.dtype != np.int16:  # libopus may decode to float
+            pcm = np.clip(pcm * 32767.0, -32768, 32767).astype(np.int16)
+        return pcm
+
+    def push(self, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """(16 kHz samples, ``out_hz`` samples) of one chunk."""
+        pcm = self.decode(data)
+        self.samples += len(pcm)
+        return self._to_asr.push(pcm), self._to_out.push(pcm)
+
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._to_asr.push(None), self._to_out.push(None)
