@@ -194,6 +194,38 @@ class Ping(BaseModel):
     request_id: RequestId | None = None
 
 
+class Append(BaseModel):
+    """More text for an utterance opened by ``say`` with ``"more": true``."""
+
+    model_config = _CONFIG
+    type: Literal["append"]
+    utterance_id: Annotated[str, Field(min_length=1, max_length=32)]
+    text: Annotated[str, Field(min_length=1, max_length=20_000)]
+    request_id: RequestId | None = None
+
+
+class End(BaseModel):
+    """No more input for an open utterance (streamed text or live audio): it ends after what
+    it has."""
+
+    model_config = _CONFIG
+    type: Literal["end"]
+    utterance_id: Annotated[str, Field(min_length=1, max_length=32)]
+    request_id: RequestId | None = None
+
+
+class AudioStart(BaseModel):
+    """Open a live-audio utterance: the binary messages that follow are its audio (PCM s16le
+    mono at ``sample_rate_hz``, or one Opus packet each) until ``end``."""
+
+    model_config = _CONFIG
+    type: Literal["audio_start"]
+    format: Literal["pcm_s16le", "opus"] = "pcm_s16le"
+    sample_rate_hz: Annotated[int, Field(ge=8000, le=96000)] = 16000
+    style: Style | None = None
+    request_id: RequestId | None = None
+
+
 class Say(BaseModel):
     """``say``: the utterance's fields (``text`` | ``phonemes`` | ..., ``style``, ``tts``) beside
     ``type`` and an optional ``request_id`` echoed in the reply."""
@@ -203,9 +235,10 @@ class Say(BaseModel):
     utterance: Utterance
 
 
-ClientMessage = Say | Interrupt | SetStyle | Ping
+ClientMessage = Say | Interrupt | SetStyle | Ping | Append | End | AudioStart
 _MODELS: dict[str, type[BaseModel]] = {"interrupt": Interrupt, "set_style": SetStyle,
-                                       "ping": Ping}
+                                       "ping": Ping, "append": Append, "end": End,
+                                       "audio_start": AudioStart}
 
 
 def parse_client(text: str, *, tts: bool = True) -> ClientMessage:
@@ -237,6 +270,6 @@ def parse_client(text: str, *, tts: bool = True) -> ClientMessage:
     model = _MODELS.get(kind)
     if model is None:
         raise StreamClose(CloseCode.POLICY, "unknown_type",
-                          f"unknown message type {kind[:40]!r}; known: say, interrupt, "
-                          "set_style, ping")
+                          f"unknown message type {kind[:40]!r}; known: say, append, end, "
+                          "audio_start, interrupt, set_style, ping")
     return parse_model(model, data, f"{kind} message")  # ParameterError is a ValueError

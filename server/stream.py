@@ -35,7 +35,10 @@ from avatar_runtime.session import AudioChunk, Event, VideoFrame
 from server.auth import TokenBucket
 from server.protocol import (
     VIDEO_FORMATS,
+    Append,
+    AudioStart,
     CloseCode,
+    End,
     Interrupt,
     Ping,
     Say,
@@ -54,6 +57,17 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("server")
 STATS_S = 1.0
+AUDIO_MESSAGES_PER_S = 200
+"""Live-audio messages a connection may send a second (bursts of twice that): 20 ms chunks
+are 50."""
+MAX_PENDING_SAYS = 16
+"""``say`` messages that may wait for the one being resolved."""
+
+
+def _code(exc: BaseException) -> str:
+    from avatar_runtime.errors import AudioError
+
+    return "invalid_audio" if isinstance(exc, AudioError) else "invalid_request"
 
 
 class ClientGone(Exception):  # noqa: N818 (a signal, not an error)
@@ -138,6 +152,10 @@ class Connection:
         s = state.settings
         self.queue = OutQueue(s.send_queue_frames, state)
         self.bucket = TokenBucket(s.control_messages_per_s, 2 * s.control_messages_per_s)
+        self.audio_bucket = TokenBucket(AUDIO_MESSAGES_PER_S, 2 * AUDIO_MESSAGES_PER_S)
+        self.live: str | None = None
+        """The open live-audio utterance the client's binary messages feed."""
+        self._says: asyncio.Queue[Say] = asyncio.Queue(MAX_PENDING_SAYS)
         self.frames_sent = 0
         self.done = asyncio.Event()
         self._close_requested = asyncio.Event()
@@ -199,6 +217,7 @@ class Connection:
             self._control(self._ready_message())
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._receive())
+                tg.create_task(self._say_worker())
                 tg.create_task(self._pump())
                 tg.create_task(self._send())
                 tg.create_task(self._watch())
@@ -244,8 +263,8 @@ class Connection:
                 raise ClientGone(int(message.get("code") or 1005))
             text = message.get("text")
             if text is None:
-                raise StreamClose(CloseCode.POLICY, "binary_not_accepted",
-                                  "the server takes JSON text messages only")
+                await self._audio(message.get("bytes") or b"")
+                continue
             if not self.bucket.take():
                 raise StreamClose(CloseCode.POLICY, "message_flood", "more than "
                                   f"{self.state.settings.control_messages_per_s:g} messages a "
@@ -254,18 +273,71 @@ class Connection:
             try:
                 await self._handle(parse_client(text, tts=self.session.tts))
             except (ValueError, AvatarError) as exc:
-                self._control({"type": "error", "code": "invalid_request",
-                               "message": str(exc)[:500]})
+                self._control({"type": "error", "code": _code(exc), "message": str(exc)[:500]})
 
-    async def _handle(self, m: Say | Interrupt | SetStyle | Ping) -> None:
+    async def _audio(self, data: bytes) -> None:
+        """A binary message: audio of the open live utterance; without one, a policy close."""
+        if self.live is None:
+            raise StreamClose(CloseCode.POLICY, "binary_not_accepted",
+                              "binary messages are live audio, after audio_start only")
+        if not self.audio_bucket.take():
+            raise StreamClose(CloseCode.POLICY, "message_flood", "more than "
+                              f"{AUDIO_MESSAGES_PER_S} audio messages a second")
+        self.session.touch()
+        try:
+            await self.session.runtime.feed_audio(self.live, data)
+        except (ValueError, AvatarError) as exc:
+            self._control({"type": "error", "code": _code(exc), "utterance_id": self.live,
+                           "message": str(exc)[:500]})
+
+    async def _say_worker(self) -> None:
+        """``say`` messages in order, off the receive task: a long text is spoken sentence by
+        sentence while interrupts and live audio keep arriving."""
         runtime = self.session.runtime
-        if isinstance(m, Say):
-            uid = await runtime.say(m.utterance)
+        while True:
+            m = await self._says.get()
+            try:
+                uid = await runtime.say(m.utterance)
+            except (ValueError, AvatarError) as exc:
+                self._control({"type": "error", "code": _code(exc), "request_id": m.request_id,
+                               "message": str(exc)[:500]})
+                continue
+            if m.utterance.more:
+                self._control({"type": "queued", "request_id": m.request_id,
+                               "utterance_id": uid, "open": True})
+                continue
             tl = runtime.timelines[uid]
             self._control({"type": "queued", "request_id": m.request_id, "utterance_id": uid,
                            "duration_s": tl.duration_s, "frames": len(tl.visemes)})
+
+    async def _handle(self, m: Say | Interrupt | SetStyle | Ping | Append | End | AudioStart
+                      ) -> None:
+        runtime = self.session.runtime
+        if isinstance(m, Say):
+            try:
+                self._says.put_nowait(m)
+            except asyncio.QueueFull:
+                raise ValueError(f"more than {MAX_PENDING_SAYS} say messages are waiting; "
+                                 "wait for their replies") from None
+        elif isinstance(m, Append):
+            await runtime.append(m.utterance_id, m.text)
+        elif isinstance(m, AudioStart):
+            if self.live is not None:
+                raise ValueError(f"live audio {self.live} is open; end it first")
+            self.live = await runtime.open_audio(m.format, m.sample_rate_hz, style=m.style)
+            self._control({"type": "queued", "request_id": m.request_id,
+                           "utterance_id": self.live, "open": True})
+        elif isinstance(m, End):
+            if m.utterance_id == self.live:
+                self.live = None
+            tl = await runtime.end(m.utterance_id)
+            self._control({"type": "complete", "request_id": m.request_id,
+                           "utterance_id": m.utterance_id, "duration_s": tl.duration_s,
+                           "frames": len(tl.visemes), "text": tl.text})
         elif isinstance(m, Interrupt):
             stopped = await runtime.interrupt(m.utterance_id)
+            if self.live in stopped:
+                self.live = None
             self.queue.drop_utterances(set(stopped))
             if m.utterance_id is not None and not stopped:
                 self._control({"type": "error", "code": "not_found", "request_id": m.request_id,

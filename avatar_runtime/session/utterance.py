@@ -209,10 +209,13 @@ def resolve_timeline(utt: Utterance, frontend: TextFrontend, tts: TTSEngine | No
                      max_duration_s: float = 120.0, aligner: Any = None) -> Timeline:
     """Per-frame visemes for ``utt``, with ``LEAD_S`` / ``TRAIL_S`` of silence around them.
 
+    Text is spoken by ``tts`` unless the utterance says ``"tts": false``; without an engine
+    (``tts`` None) text the utterance does not ask to speak moves the face in silence.
+
     Raises:
         TextError / TimingError: the text or timings are bad (the message names the item).
         AudioError: the audio cannot be decoded, holds no speech, or is too long.
-        TTSUnavailableError: ``tts`` is asked for but no engine was given.
+        TTSUnavailableError: ``"tts": true`` but no engine was given.
     """
     from avatar_runtime.errors import TTSUnavailableError
 
@@ -225,9 +228,9 @@ def resolve_timeline(utt: Utterance, frontend: TextFrontend, tts: TTSEngine | No
         frames = sample_frames(items, fps=fps, duration_s=speech.duration_s, lead_s=LEAD_S,
                                trail_s=TRAIL_S, **limit)
         return Timeline(frames, lead, fps, speech, speech.text, method)
-    if utt.spoken:
+    if utt.text is not None and (utt.tts is True or (utt.tts is None and tts is not None)):
         if tts is None:
-            raise TTSUnavailableError("this session has no TTS engine; create it with tts=True")
+            raise TTSUnavailableError("tts is on but no TTS engine was given")
         speech = tts.synthesize(utt.text, voice=utt.voice, rate=utt.rate)
         if speech.duration_s > max_duration_s:
             raise ParameterError(f"the speech lasts {speech.duration_s:.1f} s, longer than the "

@@ -66,18 +66,24 @@ def test_framework_errors_have_the_one_shape(client):
 
 
 def test_body_limit_is_json_413_with_and_without_content_length(client):
-    big = b'{"text": "' + b"a" * 5000 + b'"}'
-    assert_error(client.post("/v1/render", content=big,
+    big = b'{"avatar": "' + b"a" * 5000 + b'"}'
+    assert_error(client.post("/v1/sessions", content=big,
                              headers={"content-type": "application/json"}), 413,
                  "payload_too_large")
 
-    def chunks():
-        for _ in range(10):
+    def chunks(n):
+        for _ in range(n):
             yield b"a" * 1000
 
-    assert_error(client.post("/v1/render", content=chunks(),
+    assert_error(client.post("/v1/sessions", content=chunks(10),
                              headers={"content-type": "application/json"}), 413,
                  "payload_too_large")
+    # the routes that take audio allow its limit (base64) on top
+    limit = client.app.state.server.settings.max_audio_bytes * 4 // 3 + 4096
+    assert_error(client.post("/v1/render", content=chunks(limit // 1000 + 1),
+                             headers={"content-type": "application/json"}), 413)
+    assert client.post("/v1/render", content=b"a" * 5000,
+                       headers={"content-type": "application/json"}).status_code == 422
     assert client.get("/livez").status_code == 200
 
 

@@ -149,7 +149,8 @@ def test_client_messages_parse_or_close_1008():
                                    "request_id": "r1"}))
     assert isinstance(say, Say) and say.utterance.text == "Hi" and say.request_id == "r1"
     assert isinstance(parse_client('{"type": "interrupt"}'), Interrupt)
-    assert parse_client('{"type": "say", "text": "Hi"}', tts=True).utterance.tts is True
+    assert parse_client('{"type": "say", "text": "Hi"}', tts=True).utterance.spoken
+    assert parse_client('{"type": "say", "text": "Hi"}', tts=False).utterance.tts is False
     assert parse_client('{"type": "say", "text": "Hi", "tts": false}',
                         tts=True).utterance.tts is False  # its own tts wins
     for text, code in (("{oops", "malformed_json"), ("[1, 2]", "malformed_message"),

@@ -33,7 +33,7 @@ async def _until_end(session: AvatarSession, uid: str, extra: int = 0) -> list:
 def test_text_in_frames_out(engine) -> None:
     async def run():
         async with AvatarSession(engine, realtime=False, seed=0) as s:
-            uid = await s.say(TEXT)
+            uid = await s.say({"text": TEXT, "tts": False})  # the text frontend's timings
             return uid, await _until_end(s, uid, extra=30)
 
     uid, items = asyncio.run(run())
@@ -67,11 +67,14 @@ def test_tts_audio_follows_the_frames(engine) -> None:
     speech, items = asyncio.run(run())
     audio = [i for i in items if isinstance(i, AudioChunk)]
     video = {i.pts: i for i in items if isinstance(i, VideoFrame)}
-    np.testing.assert_array_equal(np.concatenate([a.pcm for a in audio]), speech.pcm)
-    assert all(a.pts in video for a in audio)  # every chunk plays with a frame of its pts
-    assert audio[0].pts == min(video) + 5  # after the 0.2 s lead silence
+    mine = [v for v in video.values() if v.utterance_id == audio[0].utterance_id]
+    assert [a.pts for a in audio] == [v.pts for v in mine]  # a chunk with every frame
     rate = audio[0].sample_rate_hz
-    assert all(abs(len(a.pcm) - rate / 25) <= 1 for a in audio[:-1])
+    assert all(len(a.pcm) == rate // 25 for a in audio)  # the last one padded too
+    pcm = np.concatenate([a.pcm for a in audio])
+    lead = 5 * rate // 25  # the 0.2 s lead is silence, then the speech, then silence
+    assert not pcm[:lead].any() and not pcm[lead + len(speech.pcm):].any()
+    np.testing.assert_array_equal(pcm[lead:lead + len(speech.pcm)], speech.pcm)
 
 
 def test_interrupt_stops_within_two_frames(engine) -> None:
@@ -124,7 +127,7 @@ def test_late_pipeline_repeats_frames_instead_of_drifting(bundle) -> None:
 
     async def run(engine):
         async with AvatarSession(engine, realtime=True, seed=3) as s:
-            uid = await s.say(TEXT)
+            uid = await s.say({"text": TEXT, "tts": False})
             t0 = time.perf_counter()
             items = await _until_end(s, uid)
             return uid, items, time.perf_counter() - t0
@@ -228,10 +231,9 @@ def test_two_sessions_share_an_engine_and_close_apart(engine) -> None:
 
         n_a, items_b = await asyncio.gather(read_a(), _until_end(b, uid_b))
         await b.aclose()
-        return n_a, uid_b, items_b
+        return n_a, uid_b, items_b, len(b.timelines[uid_b].visemes)
 
-    n_a, uid_b, items_b = asyncio.run(run())
+    n_a, uid_b, items_b, frames_b = asyncio.run(run())
     assert 10 <= n_a <= 12
-    duration = engine.frontend.run(TEXT, lead_s=0.2, trail_s=0.2).duration_s
     mine = [i for i in items_b if isinstance(i, VideoFrame) and i.utterance_id == uid_b]
-    assert abs(len(mine) - round(duration * 25)) <= 1
+    assert len(mine) == frames_b
