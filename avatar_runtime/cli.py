@@ -3,6 +3,9 @@
 * ``avatar render "text" [--style happy] -o out.webm|out.mp4|frames/`` renders one utterance
   offline, as fast as the machine goes: WebM (VP8/VP9) with alpha, MP4 (H.264) over a background
   colour, or a PNG sequence with alpha; ``--tts`` speaks it with espeak-ng and muxes the audio.
+  ``--audio FILE [--transcript TEXT]`` animates a recording instead, with its audio muxed in.
+* ``avatar align AUDIO [--transcript TEXT] [--json]`` prints the phoneme timings and the
+  visemes at 25 fps the aligner finds in a recording (``avatar_runtime.speech``).
 * ``avatar bench [--json]`` measures the pipeline on the default bundle (``bench.py``).
 
 Commands that need more than the runtime (``avatar export``, the training commands, later
@@ -59,17 +62,66 @@ def _render(args: argparse.Namespace) -> int:
 
     from avatar_runtime.session import Engine, render_to_file
 
-    utterance = {"text": args.text, "tts": args.tts, "style": args.style}
+    if (args.text is None) == (args.audio is None):
+        raise AvatarError("give the text to say or --audio FILE, not both and not neither")
+    if args.audio is not None:
+        utterance = {"audio": _b64_file(args.audio), "style": args.style}
+        if args.transcript:
+            utterance["transcript"] = args.transcript
+    else:
+        utterance = {"text": args.text, "tts": args.tts, "style": args.style}
     t0 = time.perf_counter()
     with Engine(args.bundle, args.profile, allow_cpu_fallback=args.allow_cpu_fallback,
                 size=args.size) as engine:
         n = render_to_file(engine, utterance, args.out, seed=args.seed, codec=args.codec,
                            background=args.background, overwrite=args.overwrite)
         seconds = time.perf_counter() - t0
-    audio = " with TTS audio" if args.tts else ""
+    audio = " with its audio" if args.audio else " with TTS audio" if args.tts else ""
     print(f"wrote {args.out}: {n} frames ({n / engine.fps:.2f} s at {engine.fps} fps, "
           f"{engine.size[0]}x{engine.size[1]}) in {seconds:.1f} s "
           f"({n / seconds:.1f} frames/s){audio}")
+    return 0
+
+
+def _b64_file(path: Path) -> str:
+    import base64
+
+    try:
+        return base64.b64encode(Path(path).read_bytes()).decode("ascii")
+    except OSError as err:
+        raise AvatarError(f"cannot read {path}: {err.strerror or err}") from None
+
+
+def _align(args: argparse.Namespace) -> int:
+    import base64
+    import json
+    import time
+
+    from avatar_runtime.speech import Aligner, decode_audio
+    from avatar_runtime.speech.decode import MAX_AUDIO_S
+    from avatar_runtime.text.visemes import VISEMES
+
+    data = base64.b64decode(_b64_file(args.audio))
+    audio = decode_audio(data, 16000, max_s=max(MAX_AUDIO_S, args.max_seconds))
+    t0 = time.process_time()
+    found = Aligner().align(audio, args.transcript, method=args.method)
+    cpu = time.process_time() - t0
+    visemes = found.visemes()
+    if args.json:
+        print(json.dumps({
+            "method": found.method, "transcript": found.transcript,
+            "duration_s": round(found.duration_s, 4), "fps": 25,
+            "phonemes": [{"phoneme": p.phoneme, "start_s": round(p.start_s, 4),
+                          "end_s": round(p.end_s, 4)} for p in found.phonemes],
+            "visemes": visemes.tolist(), "cpu_s": round(cpu, 3)}))
+        return 0
+    print(f"{args.audio}: {found.duration_s:.2f} s, method {found.method}, "
+          f"{cpu / found.duration_s:.3f} s of CPU per second of audio")
+    if found.transcript:
+        print(f"transcript: {found.transcript}")
+    for p in found.phonemes:
+        print(f"{p.start_s:8.3f} {p.end_s:8.3f}  {p.phoneme}")
+    print("visemes at 25 fps: " + " ".join(VISEMES[v] for v in visemes))
     return 0
 
 
@@ -81,12 +133,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _add_runtime_commands(sub) -> None:
     p = sub.add_parser("render", help="render one utterance to WebM/MP4 or PNGs, offline")
-    p.add_argument("text", help="what to say")
+    p.add_argument("text", nargs="?", help="what to say (or --audio)")
+    p.add_argument("--audio", type=Path, help="a recording to animate instead (WAV, FLAC, MP3, "
+                   "Ogg/WebM Opus, AAC/M4A); its audio is muxed in")
+    p.add_argument("--transcript", help="what --audio says, if known (better timings)")
     p.add_argument("-o", "--out", required=True,
                    help="out.webm (alpha), out.mp4 (over --background) or a folder for PNGs")
     p.add_argument("--style", type=_style,
                    help="a preset name, 'x,y' in the 2-D style space, or 128 values")
-    p.add_argument("--tts", action="store_true", help="speak with espeak-ng and mux the audio")
+    p.add_argument("--tts", action=argparse.BooleanOptionalAction, default=True,
+                   help="speak the text with espeak-ng and mux the audio (default: on)")
     p.add_argument("--bundle", type=Path, default=None, help="bundle (default avatars/default)")
     p.add_argument("--profile", default="cpu", choices=("cpu", "paper"))
     p.add_argument("--allow-cpu-fallback", action="store_true",
@@ -98,6 +154,15 @@ def _add_runtime_commands(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="motion seed (default 0)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing PNG folder")
     p.set_defaults(func=_render)
+    p = sub.add_parser("align", help="phoneme timings and visemes of a recording")
+    p.add_argument("audio", type=Path, help="WAV, FLAC, MP3, Ogg/WebM Opus, AAC/M4A")
+    p.add_argument("--transcript", help="what it says, if known (forced alignment)")
+    p.add_argument("--method", choices=("auto", "sphinx", "warp", "words", "phones"),
+                   help="default: auto with a transcript, words without")
+    p.add_argument("--max-seconds", type=float, default=600.0, help="longest audio accepted")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_align)
+
     p = sub.add_parser("bench", help="measure the runtime on this machine (per stage, fps, TTFF)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--bundle", type=Path, default=None, help="bundle (default avatars/default)")

@@ -47,6 +47,20 @@ def test_say_with_tts_to_frames_and_webm_carries_the_speech(server, tmp_path, ca
     assert np.abs(webm.frames.astype(int) - clip.frames.astype(int)).mean() < 6  # same frames
 
 
+def test_say_audio_records_the_users_own_voice(server, tmp_path, capsys, speech):
+    from tests.speech.conftest import SENTENCE, encode
+
+    mp3 = tmp_path / "answer.mp3"
+    mp3.write_bytes(encode(speech.pcm, speech.sample_rate_hz, "mp3"))
+    out = tmp_path / "answer.webm"
+    assert main(["--url", server.url, "say", "--audio", str(mp3), "--transcript", SENTENCE,
+                 "--out", str(out)]) == 0
+    clip = read_video(out)
+    assert clip.audio is not None and abs(clip.audio.duration_s - speech.duration_s - 0.4) < 0.15
+    assert main(["--url", server.url, "say", "--out", str(out)]) == 1
+    assert "one of them" in capsys.readouterr().err
+
+
 def test_avatars_and_stream_commands(server, capsys):
     assert main(["--url", server.url, "avatars"]) == 0
     listing = capsys.readouterr().out

@@ -105,3 +105,29 @@ def test_commands_of_packages_not_installed_are_absent(monkeypatch):
     monkeypatch.setattr(cli, "entry_points", lambda group: [broken])
     with pytest.raises(ModuleNotFoundError):
         cli.build_parser()
+
+
+def test_align_and_render_from_audio(tmp_path, bundle_dir, capsys, speech) -> None:
+    import json
+
+    from tests.speech.conftest import SENTENCE, encode
+
+    wav = tmp_path / "take.flac"
+    wav.write_bytes(encode(speech.pcm, speech.sample_rate_hz, "flac"))
+    assert main(["align", str(wav), "--transcript", SENTENCE, "--json"]) == 0
+    found = json.loads(capsys.readouterr().out)
+    assert found["method"] in ("sphinx", "warp") and found["transcript"] == SENTENCE
+    assert len(found["visemes"]) == round(speech.duration_s * 25)
+    assert found["phonemes"][0]["start_s"] == 0 and max(found["visemes"]) > 0
+    assert main(["align", str(wav), "--method", "phones"]) == 0
+    assert "method phones" in capsys.readouterr().out
+    out = tmp_path / "take.webm"
+    assert main(["render", "--audio", str(wav), "--bundle", str(bundle_dir), "-o",
+                 str(out)]) == 0
+    assert "with its audio" in capsys.readouterr().out
+    clip = read_video(out)
+    # the speech after the 0.2 s lead silence
+    assert clip.audio is not None and abs(clip.audio.duration_s - speech.duration_s - 0.2) < 0.1
+    assert main(["render", "Hi.", "--audio", str(wav), "-o", str(out)]) == 1
+    assert main(["align", str(tmp_path / "missing.wav")]) == 1
+    assert "cannot read" in capsys.readouterr().err

@@ -2,7 +2,8 @@
 
     avatar-client avatars                                   # the avatars and their presets
     avatar-client say "Hello there" --style happy --out hello.webm   # or --frames dir/
-    avatar-client stream "Hello" "How are you?" --tts       # live fps, TTFF and drops
+    avatar-client say --audio answer.mp3 --out answer.webm  # your own voice drives the face
+    avatar-client stream "Hello" "How are you?"             # live fps, TTFF and drops
 
 The server is ``--url`` (default ``$AVATAR_URL`` or http://127.0.0.1:8000) with ``--key``
 (default ``$AVATAR_API_KEY``). When the server restarts mid-stream (close 1012), ``say`` and
@@ -37,7 +38,7 @@ def style_arg(value: str) -> str | list[float]:
 
 
 def _options(args: argparse.Namespace) -> dict:
-    return {"avatar": args.avatar, "style": args.style, "tts": args.tts or None}
+    return {"avatar": args.avatar, "style": args.style, "tts": args.tts}
 
 
 async def _avatars(client: AvatarClient, args: argparse.Namespace) -> int:
@@ -54,12 +55,25 @@ async def _avatars(client: AvatarClient, args: argparse.Namespace) -> int:
 
 async def _say(client: AvatarClient, args: argparse.Namespace) -> int:
     target = args.out or args.frames
+    if (args.text is None) == (args.audio is None):
+        raise ClientError(0, "usage", "say takes the text or --audio FILE (one of them)")
+    audio = None
+    if args.audio is not None:
+        try:
+            audio = args.audio.read_bytes()
+        except OSError as err:
+            raise ClientError(0, "usage", f"cannot read {args.audio}: {err}") from None
     session = await client.session(**_options(args))
     try:
         while True:
-            recorder = Recorder(target, session.ready["fps"], audio=args.tts)
+            recorder = Recorder(target, session.ready["fps"], audio=args.tts or audio is not None)
             try:
-                said = await session.say(args.text)
+                if audio is not None:
+                    style = args.style if isinstance(args.style, str) else None
+                    said = await session.say_audio(audio, transcript=args.transcript,
+                                                   style=style)
+                else:
+                    said = await session.say(args.text)
                 uid = said["utterance_id"]
                 async for item in session.utterance(uid):
                     if isinstance(item, Packet) and item.utterance_id == uid:
@@ -160,7 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
                            ("stream", "say things and print live fps, TTFF and drops")):
         c = sub.add_parser(name, help=helptext)
         if name == "say":
-            c.add_argument("text")
+            c.add_argument("text", nargs="?", help="what to say (or --audio)")
+            c.add_argument("--audio", type=Path, help="a recording to speak with instead")
+            c.add_argument("--transcript", help="what --audio says, if known")
             out = c.add_mutually_exclusive_group(required=True)
             out.add_argument("--out", type=Path, help="a .webm file (VP8 with alpha)")
             out.add_argument("--frames", type=Path, help="a directory for PNG frames")
@@ -169,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
             c.add_argument("--seconds", type=float, default=5.0,
                            help="with no text: how long to watch the idle stream")
         c.add_argument("--style", type=style_arg, help="a preset name, or x,y on the style map")
-        c.add_argument("--tts", action="store_true", help="speak with the server's TTS")
+        c.add_argument("--tts", action=argparse.BooleanOptionalAction, default=True,
+                       help="speak text with the server's TTS (default: on)")
         c.add_argument("--avatar", help="avatar id (default: the server's default)")
     return p
 

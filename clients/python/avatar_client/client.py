@@ -149,6 +149,34 @@ class Session:
         body = ({"text": text} if text is not None else {}) | utterance
         return await self.client.request("POST", f"/v1/sessions/{self.id}/say", json=body)
 
+    async def say_audio(self, audio: bytes, *, transcript: str | None = None,
+                        style: str | None = None) -> dict:
+        """Queue a recording (any container the server reads: WAV, FLAC, MP3, Ogg/WebM Opus,
+        AAC/M4A) as a multipart upload; the mouth follows it and the stream carries it back.
+        Returns the ``say`` reply with ``alignment`` and ``transcript``."""
+        data = {k: v for k, v in (("transcript", transcript), ("style", style)) if v}
+        return await self.client.request("POST", f"/v1/sessions/{self.id}/say/audio",
+                                         files={"audio": ("audio", audio)}, data=data)
+
+    async def start_audio(self, *, sample_rate_hz: int = 16000, fmt: str = "pcm_s16le",
+                          style: Any = None) -> None:
+        """Open a live-audio utterance; its ``queued`` reply (with the id) comes on the
+        stream. Then ``send_audio`` each chunk and ``end`` it."""
+        message = {"type": "audio_start", "format": fmt, "sample_rate_hz": sample_rate_hz}
+        await self.send(message | ({"style": style} if style is not None else {}))
+
+    async def send_audio(self, chunk: bytes) -> None:
+        """One chunk of live audio (PCM s16le bytes, or one Opus packet)."""
+        await self.ws.send(chunk)
+
+    async def append(self, utterance_id: str, text: str) -> None:
+        """More text for an utterance opened with ``send({"type": "say", ..., "more": True})``."""
+        await self.send({"type": "append", "utterance_id": utterance_id, "text": text})
+
+    async def end(self, utterance_id: str) -> None:
+        """No more input for an open utterance (streamed text or live audio)."""
+        await self.send({"type": "end", "utterance_id": utterance_id})
+
     async def interrupt(self, utterance_id: str | None = None) -> list[str]:
         body = {} if utterance_id is None else {"utterance_id": utterance_id}
         reply = await self.client.request("POST", f"/v1/sessions/{self.id}/interrupt",
@@ -156,7 +184,8 @@ class Session:
         return reply["interrupted"]
 
     async def send(self, message: dict) -> None:
-        """A text message over the stream (``say``, ``interrupt``, ``set_style``, ``ping``)."""
+        """A text message over the stream (``say``, ``append``, ``end``, ``audio_start``,
+        ``interrupt``, ``set_style``, ``ping``)."""
         await self.ws.send(json.dumps(message))
 
     async def messages(self) -> AsyncIterator[Packet | dict]:
