@@ -11,6 +11,7 @@ const app = {
   framesDrawn: 0, frameTimes: [], serverDropped: 0, clientGaps: 0, lastPts: null,
   sayTimes: new Map(), requestIds: new Map(), speaking: null, ttffMs: null,
   audio: null, nextAudioTime: 0, errors: [], closed: null, retries: 0,
+  mic: null, liveUid: null, audioChunks: new Map(), lastAlignment: null,
 };
 window.avatarApp = app;  // for tests and the curious
 
@@ -213,11 +214,13 @@ function onText(text) {
       app.fps = m.fps;
       app.retries = 0;
       show("state", `streaming (${m.width}x${m.height} at ${m.fps} fps)`);
-      $("say").disabled = false;
-      $("stop").disabled = false;
+      for (const id of ["say", "stop", "mic", "audio-file"]) $(id).disabled = false;
       break;
     }
-    case "queued": app.requestIds.set(m.utterance_id, app.sayTimes.get(m.request_id)); break;
+    case "queued":
+      app.requestIds.set(m.utterance_id, app.sayTimes.get(m.request_id));
+      if (m.request_id === "live") app.liveUid = m.utterance_id;
+      break;
     case "started": app.speaking = m.utterance_id; break;
     case "ended": case "interrupted": if (app.speaking === m.utterance_id) app.speaking = null; break;
     case "stats": app.serverDropped = m.frames_dropped; show("dropped", String(m.frames_dropped)); break;
@@ -244,6 +247,7 @@ function onBinary(buffer) {
     $("avatar").getContext("2d").putImageData(new ImageData(pixels, width, height), 0, 0);
     frameDrawn(pts, uid);
   } else if (kind === AUDIO) {
+    app.audioChunks.set(uid, (app.audioChunks.get(uid) || 0) + 1);
     playAudio(new Int16Array(buffer, HEADER, view.getUint32(32, true) / 2),
               view.getUint32(28, true));
   }
@@ -288,8 +292,8 @@ function videoLag() {
 
 function onClose(event) {
   app.closed = event.code;
-  $("say").disabled = true;
-  $("stop").disabled = true;
+  for (const id of ["say", "stop", "mic", "audio-file"]) $(id).disabled = true;
+  stopMic(false);
   show("state", `closed (${event.code}${event.reason ? " " + event.reason : ""})`);
   if (event.code === 1012 && app.retries < 8) {  // the server restarts: a new session, backoff
     const delay = Math.min(10000, 500 * 2 ** app.retries++);
@@ -308,6 +312,74 @@ function say(text) {
                                tts: $("tts").checked }));
 }
 app.say = say;
+
+// A recording (a dropped or chosen file): uploaded as multipart, aligned by the server, spoken
+// back in the avatar's stream with the mouth in sync (docs/speech.md).
+async function sayAudio(file) {
+  if (!app.session) return fail("not connected");
+  if (!app.audio) app.audio = new AudioContext();
+  app.audio.resume();
+  const form = new FormData();
+  form.append("audio", file, file.name || "audio");
+  const t0 = performance.now();
+  const response = await fetch(`${app.session.session_url}/say/audio`,
+                               { method: "POST", headers: authHeaders(), body: form });
+  const data = await response.json();
+  if (!response.ok) return fail(`${data.error.code}: ${data.error.message}`);
+  app.requestIds.set(data.utterance_id, t0);
+  app.lastAlignment = data.alignment;
+  return data;
+}
+app.sayAudio = sayAudio;
+
+// The microphone: 16-bit PCM at the context's rate, sent as binary messages of a live-audio
+// utterance (audio_start ... end); the face follows within a fraction of a second.
+async function startMic() {
+  if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return fail("not connected");
+  if (!app.audio) app.audio = new AudioContext();
+  await app.audio.resume();
+  const stream = await navigator.mediaDevices.getUserMedia(
+    { audio: { echoCancellation: true, noiseSuppression: true, channelCount: 1 } });
+  const ctx = app.audio, source = ctx.createMediaStreamSource(stream);
+  const node = ctx.createScriptProcessor(1024, 1, 1);
+  app.liveUid = null;
+  app.sayTimes.set("live", performance.now());
+  app.ws.send(JSON.stringify({ type: "audio_start", format: "pcm_s16le",
+                               sample_rate_hz: ctx.sampleRate, request_id: "live" }));
+  node.onaudioprocess = (event) => {
+    const input = event.inputBuffer.getChannelData(0), pcm = new Int16Array(input.length);
+    for (let i = 0; i < input.length; i++) {
+      pcm[i] = Math.max(-32768, Math.min(32767, Math.round(input[i] * 32767)));
+    }
+    if (app.ws?.readyState === WebSocket.OPEN) app.ws.send(pcm.buffer);
+  };
+  const mute = ctx.createGain();
+  mute.gain.value = 0;  // the processor must reach the destination to run; nothing is heard
+  source.connect(node).connect(mute).connect(ctx.destination);
+  app.mic = { stream, source, node, mute };
+  $("mic").textContent = "Stop speaking";
+  $("mic").setAttribute("aria-pressed", "true");
+}
+
+function stopMic(sendEnd = true) {
+  const mic = app.mic;
+  if (!mic) return;
+  mic.node.onaudioprocess = null;
+  mic.source.disconnect();
+  mic.node.disconnect();
+  mic.stream.getTracks().forEach((t) => t.stop());
+  app.mic = null;
+  $("mic").textContent = "Speak into the mic";
+  $("mic").setAttribute("aria-pressed", "false");
+  if (!sendEnd) return;
+  const end = () => {
+    if (app.liveUid === null) return setTimeout(end, 20);  // its queued reply is on the way
+    app.ws?.send(JSON.stringify({ type: "end", utterance_id: app.liveUid }));
+  };
+  end();
+}
+app.startMic = startMic;
+app.stopMic = stopMic;
 
 function setStyle(style, label) {
   if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return;
@@ -355,6 +427,21 @@ window.addEventListener("error", (event) => fail(event.message));
 window.addEventListener("unhandledrejection", (event) => fail(event.reason?.message || event.reason));
 $("say-form").addEventListener("submit", (event) => { event.preventDefault(); say($("text").value); });
 $("stop").addEventListener("click", () => app.ws?.send(JSON.stringify({ type: "interrupt" })));
+$("mic").addEventListener("click", () => {
+  if (app.mic) stopMic();
+  else startMic().catch((e) => fail(e.message));
+});
+$("audio-file").addEventListener("change", (event) => {
+  const file = event.target.files[0];
+  if (file) sayAudio(file).catch((e) => fail(e.message));
+  event.target.value = "";
+});
+$("backdrop").addEventListener("dragover", (event) => event.preventDefault());
+$("backdrop").addEventListener("drop", (event) => {
+  event.preventDefault();
+  const file = event.dataTransfer?.files?.[0];
+  if (file) sayAudio(file).catch((e) => fail(e.message));
+});
 $("background").addEventListener("input", (event) => {
   $("backdrop").style.background = event.target.value;
 });

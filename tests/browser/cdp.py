@@ -31,13 +31,13 @@ def chromium_path() -> str:
 
 
 class Browser:
-    def __init__(self, width: int = 1100, height: int = 900) -> None:
+    def __init__(self, width: int = 1100, height: int = 900, flags: tuple[str, ...] = ()) -> None:
         self.profile = Path(tempfile.mkdtemp(prefix="chromium-"))
         self.proc = subprocess.Popen(
             [chromium_path(), "--headless=new", "--no-sandbox", "--disable-gpu",
              "--no-first-run", "--no-default-browser-check", "--mute-audio",
              "--autoplay-policy=no-user-gesture-required", "--remote-debugging-port=0",
-             f"--user-data-dir={self.profile}", f"--window-size={width},{height}",
+             f"--user-data-dir={self.profile}", f"--window-size={width},{height}", *flags,
              "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.events: list[dict] = []
         self._id = 0

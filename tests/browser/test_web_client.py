@@ -78,3 +78,47 @@ def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path, query, fm
         target = ROOT / "docs" / "web" / "page.png"
         target.parent.mkdir(exist_ok=True)
         shutil.copy(tmp_path / "page.png", target)
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_page_speaks_a_dropped_file_and_the_microphone(bundles, speech):
+    """A WAV dropped on the avatar is uploaded, spoken back with the mouth in sync; the
+    microphone (Chromium's fake device: a beep) opens a live-audio utterance that ends."""
+    from tests.speech.conftest import encode
+
+    wav = base64.b64encode(encode(speech.pcm, speech.sample_rate_hz, "wav")).decode()
+    fake_mic = ("--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream")
+    with live_server(bundles, max_sessions=2) as server:
+        async def go() -> None:
+            async with Browser(flags=fake_mic) as browser:
+                await browser.call("Page.navigate", url=server.url + "/?format=rgba")
+                await browser.wait_for("window.avatarApp && avatarApp.framesDrawn > 5")
+                await browser.js(f"""(() => {{
+                    const bytes = Uint8Array.from(atob({wav!r}), (c) => c.charCodeAt(0));
+                    const dt = new DataTransfer();
+                    dt.items.add(new File([bytes], "take.wav", {{ type: "audio/wav" }}));
+                    document.getElementById('backdrop').dispatchEvent(
+                        new DragEvent('drop', {{ dataTransfer: dt, bubbles: true,
+                                                 cancelable: true }}));
+                }})()""")
+                await browser.wait_for("avatarApp.lastAlignment !== null")
+                await browser.wait_for("avatarApp.speaking !== null")
+                uid = await browser.js("avatarApp.speaking")
+                await browser.wait_for("avatarApp.speaking === null", timeout_s=30)
+                chunks = await browser.js(f"avatarApp.audioChunks.get({uid!r}) || 0")
+                frames = round(speech.duration_s * 25) + 10  # lead + speech + trail
+                assert abs(chunks - frames) <= 1  # the user's audio, a chunk per frame
+                assert await browser.js("avatarApp.ttffMs") > 0
+                await browser.js("document.getElementById('mic').click()")
+                await browser.wait_for("avatarApp.liveUid !== null")
+                live = await browser.js("avatarApp.liveUid")
+                await browser.wait_for(f"(avatarApp.audioChunks.get({live!r}) || 0) > 10")
+                await browser.js("document.getElementById('mic').click()")
+                await browser.wait_for("avatarApp.mic === null && avatarApp.speaking === null",
+                                       timeout_s=30)
+                assert await browser.js("avatarApp.errors") == []
+                assert browser.page_errors() == []
+
+        asyncio.run(go())
+        assert server.logs.tracebacks() == []
