@@ -96,10 +96,12 @@ class Settings(BaseSettings):
     """Origins (``scheme://host[:port]``) a browser may open the stream from, besides the
     server's own, and that may call the REST API cross-origin (CORS, without credentials). A
     connection without an Origin header (not a browser) needs only its ticket."""
-    max_text_chars: Annotated[int, Field(ge=1, le=20_000)] = 2000
-    """Longest text of one utterance, counted after normalization."""
+    max_text_chars: Annotated[int, Field(ge=1, le=20_000)] = 20_000
+    """Longest text of one utterance, counted after normalization (text of more than one
+    sentence is spoken sentence by sentence, so its length costs no time to first frame)."""
     max_utterance_s: Annotated[float, Field(gt=0, le=600)] = 30.0
-    """Longest utterance, however it is given (text, timings or TTS)."""
+    """Longest utterance given whole (timings, audio, one sentence of text); text of several
+    sentences and streamed text may run longer, sentence by sentence, up to 30 minutes."""
     max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 2**20)] = 256 * 1024
     """Largest REST request body; larger gets a JSON 413."""
     max_audio_bytes: Annotated[int, Field(ge=1024, le=16 * 2**20)] = 8 * 2**20

@@ -44,6 +44,7 @@ from avatar_runtime.session.idle import IdleLoops
 from avatar_runtime.session.scheduler import FrameScheduler, acquire_shared, release_shared
 from avatar_runtime.session.utterance import StyleValue
 from avatar_runtime.text.frontend import TextFrontend
+from avatar_runtime.text.sentences import MAX_TEXT_CHARS
 
 MOUTH, EYES, POSE = slice(0, 256), slice(256, 512), slice(512, 518)
 TIERS: dict[str, Role] = {"full": Role.RENDERER_UNET, "light": Role.RENDERER_UNET_LIGHT}
@@ -170,7 +171,7 @@ class Engine:
                                          f"{refiner.size_multiple} px, not {self.size[0]}")
                 del self.refiners[name]  # a lighter tier that cannot run at this size
         self.raster = RasterThread.from_bundle(b, self.size)
-        self.frontend = TextFrontend(fps=self.fps)
+        self.frontend = TextFrontend(fps=self.fps, max_chars=MAX_TEXT_CHARS)
         if self.scheduler is None:
             self.scheduler = acquire_shared(max(1, p.batch))
         self.idle = IdleLoops(self)

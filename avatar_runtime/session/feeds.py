@@ -35,6 +35,9 @@ from avatar_runtime.text.frames import frame_count
 from avatar_runtime.text.sentences import SentenceBuffer
 from avatar_runtime.text.visemes import SIL
 
+FIRST_FRAME_WAIT_S = 0.5
+"""A long text's second sentence is synthesized once its first frame is out (or after this):
+the synthesis would otherwise take the cores the first frame renders on."""
 MAX_OPEN_S = 1800.0
 """The longest an open or long utterance may grow (30 minutes)."""
 
@@ -91,6 +94,8 @@ class Feed:
             self.add(trail, np.zeros(len(trail) * spf, np.int16) if self.rate_hz else None)
             assert self.clip is not None
             self.clip.finish()
+        if self.clip is not None:
+            self.session.underruns += self.clip.underruns
         self.session.fed.set()
         visemes = np.concatenate(self.parts) if self.parts else np.zeros(0, np.int64)
         return Timeline(visemes, self._lead, self.session.fps, None, " ".join(self.text),
@@ -106,7 +111,7 @@ class TextFeed(Feed):
         super().__init__(session, uid, z_style, rate_hz=AUDIO_RATE_HZ if self.tts else 0,
                          lead=True)
         self.utt = utt
-        self.buffer = SentenceBuffer(max_chars=20_000)
+        self.buffer = SentenceBuffer(max_chars=engine.frontend.max_chars)
 
     async def speak(self, pieces: list[str]) -> None:
         """Speak ``pieces`` in order (stops when interrupted)."""
@@ -120,8 +125,11 @@ class TextFeed(Feed):
                 max_duration_s=self.session.max_duration_s))
             if self.stopped:
                 return
+            first = self.clip is None
             self.add(visemes, pcm)
             self.text.append(piece)
+            if first and len(pieces) > 1 and self.session._reading:
+                await self.session.wait_started(self.uid, FIRST_FRAME_WAIT_S)
 
     async def push(self, text: str) -> None:
         """More text; speaks the sentences it completes."""

@@ -83,12 +83,16 @@ class AvatarSession:
         realtime: pace frames at 25 fps (False: as fast as possible, waiting for the reader).
         seed: seeds the idle and speech motion; None: random.
         max_video_queue: video frames that may wait for a slow reader before the oldest drops.
-        max_duration_s: the longest utterance accepted.
+        max_duration_s: the longest utterance accepted whole (one sentence of text, audio,
+            timings); text of several sentences is spoken sentence by sentence, each under it.
+        sentence_by_sentence: speak text of several sentences one sentence at a time, starting
+            at the first (False: resolve it whole first, as one utterance under the limit).
     """
 
     def __init__(self, engine: Engine | Bundle | str | Path, profile: str = "cpu", *,
                  style: Any = None, realtime: bool = True, seed: int | None = None,
-                 max_video_queue: int = 8, max_duration_s: float = 120.0) -> None:
+                 max_video_queue: int = 8, max_duration_s: float = 120.0,
+                 sentence_by_sentence: bool = True) -> None:
         self._owns_engine = not isinstance(engine, Engine)
         self.engine = Engine(engine, profile) if self._owns_engine else engine
         try:
@@ -103,7 +107,11 @@ class AvatarSession:
                            seed=seed, fps=self.engine.fps, loops=self.engine.idle)
         self.realtime = realtime
         self.max_duration_s = max_duration_s
+        self.sentence_by_sentence = sentence_by_sentence
         self.fps = self.engine.fps
+        self.underruns = 0
+        """Frames of open utterances played as silence because their input came late."""
+        self._started: dict[str, asyncio.Event] = {}
         self._queue: FrameQueue | None = None
         self._max_video = max_video_queue
         self.max_backlog = MAX_BACKLOG
@@ -156,7 +164,7 @@ class AvatarSession:
         else:
             styles, times = self.track.style[None], [0.0]
         loop = asyncio.get_running_loop()
-        if utt.text is not None and len(times) == 1:
+        if utt.text is not None and len(times) == 1 and (utt.more or self.sentence_by_sentence):
             pieces = [utt.text] if utt.more else await loop.run_in_executor(
                 None, lambda: split_sentences(utt.text, max_chars=engine.frontend.max_chars))
             if utt.more or len(pieces) > 1:  # spoken sentence by sentence, as they come
@@ -256,6 +264,15 @@ class AvatarSession:
         """A feed queued its utterance: the producer runs if there is a reader."""
         if self._reading:
             self._start()
+
+    async def wait_started(self, uid: str, timeout_s: float) -> None:
+        """Until ``uid``'s first frame is out (or ``timeout_s``): a long text's later sentences
+        are synthesized after it, so they never delay it."""
+        event = self._started.setdefault(uid, asyncio.Event())
+        try:
+            await asyncio.wait_for(event.wait(), timeout_s)
+        except TimeoutError:
+            self._started.pop(uid, None)
 
     def _keep(self, uid: str, timeline: Timeline) -> None:
         self.timelines[uid] = timeline
@@ -404,6 +421,8 @@ class AvatarSession:
         assert self._queue is not None
         for kind, uid in tf.events:
             info = {}
+            if kind == "started" and uid in self._started:
+                self._started.pop(uid).set()
             if kind == "started" and uid in self._said:
                 ttff = (time.perf_counter() - self._said.pop(uid)) * 1e3
                 self.ttff_ms.append(ttff)

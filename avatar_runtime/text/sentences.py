@@ -7,13 +7,16 @@ depends on it alone) and later ones grouped up to ``GROUP_CHARS``; a sentence lo
 ``MAX_PIECE_CHARS`` is cut again at ``;``, ``:`` or ``,``, and at a space as a last resort.
 
 ``SentenceBuffer`` does the same for text that arrives in chunks (an LLM's tokens): ``push``
-returns the sentences completed so far, ``flush`` the rest at the end.
+returns the sentences completed so far (a chunk that ends in a sentence mark completes one at
+once, unless a digit is before the mark), ``flush`` the rest at the end.
 """
 
 from __future__ import annotations
 
 from avatar_runtime.text.normalize import DEFAULT_MAX_CHARS, normalize_text
 
+MAX_TEXT_CHARS = 20_000
+"""Longest text of one utterance (normalized), spoken sentence by sentence: about 20 minutes."""
 GROUP_CHARS = 240
 """Later pieces hold whole sentences up to about this many characters."""
 MAX_PIECE_CHARS = 400
@@ -89,7 +92,7 @@ class SentenceBuffer:
         max_chars: the cap on the whole text, counted as it arrives (raw characters).
     """
 
-    def __init__(self, *, max_chars: int = 20_000) -> None:
+    def __init__(self, *, max_chars: int = MAX_TEXT_CHARS) -> None:
         self.max_chars = max_chars
         self.pending = ""
         self.total = 0
@@ -110,8 +113,13 @@ class SentenceBuffer:
         # the last sentence end followed by a space, where normalization keeps the mark (so
         # not "Dr. " or "e.g. ")
         cut = -1
-        for i in range(len(self.pending) - 2, -1, -1):
-            if self.pending[i] in ".?!" and self.pending[i + 1].isspace():
+        p = self.pending.rstrip()
+        for i in range(len(p) - 1, -1, -1):
+            # a mark before a space ends a sentence; so does one at the very end, unless a
+            # digit is before it ("3." may be "3.14" still arriving)
+            at_end = i == len(p) - 1
+            if p[i] in ".?!" and (at_end and not (i and p[i - 1].isdigit())
+                                  or not at_end and p[i + 1].isspace()):
                 if _ends_sentence(self.pending[:i + 1], self.max_chars):
                     cut = i + 1
                     break

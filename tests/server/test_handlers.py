@@ -132,7 +132,7 @@ def test_session_say_interrupt_delete(client):
     {"text": "hi", "phonemes": []},
     {"visemes": [{"viseme": "aa", "start_s": 0.0, "end_s": 1e9}]},
     {"visemes": [{"viseme": "aa", "start_s": 0.5, "end_s": 0.1}]},
-    {"text": "x" * 2500},
+    {"text": "x" * 20_001},
     {"text": "\ufdfa" * 200},  # NFKC grows it 18-fold past the limit
     {"text": "hi", "rate": 9},
 ])
