@@ -60,8 +60,6 @@ STATS_S = 1.0
 AUDIO_MESSAGES_PER_S = 200
 """Live-audio messages a connection may send a second (bursts of twice that): 20 ms chunks
 are 50."""
-MAX_PENDING_SAYS = 16
-"""``say`` messages that may wait for the one being resolved."""
 
 
 def _code(exc: BaseException) -> str:
@@ -155,7 +153,7 @@ class Connection:
         self.audio_bucket = TokenBucket(AUDIO_MESSAGES_PER_S, 2 * AUDIO_MESSAGES_PER_S)
         self.live: str | None = None
         """The open live-audio utterance the client's binary messages feed."""
-        self._says: asyncio.Queue[Say] = asyncio.Queue(MAX_PENDING_SAYS)
+        self._replies: set[asyncio.Task] = set()  # queued replies of long texts
         self.frames_sent = 0
         self.done = asyncio.Event()
         self._close_requested = asyncio.Event()
@@ -199,6 +197,8 @@ class Connection:
             outcome = "shutdown"
             raise
         finally:
+            for task in self._replies:
+                task.cancel()
             self.queue.clear()
             if self._encode_pool is not None:  # the encoder closes after any encode in flight
                 self._encode_pool.submit(self.encoder.close)
@@ -217,7 +217,6 @@ class Connection:
             self._control(self._ready_message())
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._receive())
-                tg.create_task(self._say_worker())
                 tg.create_task(self._pump())
                 tg.create_task(self._send())
                 tg.create_task(self._watch())
@@ -290,23 +289,16 @@ class Connection:
             self._control({"type": "error", "code": _code(exc), "utterance_id": self.live,
                            "message": str(exc)[:500]})
 
-    async def _say_worker(self) -> None:
-        """``say`` messages in order, off the receive task: a long text is spoken sentence by
-        sentence while interrupts and live audio keep arriving."""
-        runtime = self.session.runtime
-        while True:
-            m = await self._says.get()
-            try:
-                uid = await runtime.say(m.utterance)
-            except (ValueError, AvatarError) as exc:
-                self._control({"type": "error", "code": _code(exc), "request_id": m.request_id,
-                               "message": str(exc)[:500]})
-                continue
-            if m.utterance.more:
-                self._control({"type": "queued", "request_id": m.request_id,
-                               "utterance_id": uid, "open": True})
-                continue
-            tl = runtime.timelines[uid]
+    async def _queued(self, m: Say, uid: str, rest: asyncio.Future) -> None:
+        """``queued`` once the utterance is resolved (a long text: after its last sentence)."""
+        try:
+            await rest
+        except (ValueError, AvatarError) as exc:
+            self._control({"type": "error", "code": _code(exc), "request_id": m.request_id,
+                           "utterance_id": uid, "message": str(exc)[:500]})
+            return
+        tl = self.session.runtime.timelines.get(uid)
+        if tl is not None:
             self._control({"type": "queued", "request_id": m.request_id, "utterance_id": uid,
                            "duration_s": tl.duration_s, "frames": len(tl.visemes)})
 
@@ -314,11 +306,18 @@ class Connection:
                       ) -> None:
         runtime = self.session.runtime
         if isinstance(m, Say):
-            try:
-                self._says.put_nowait(m)
-            except asyncio.QueueFull:
-                raise ValueError(f"more than {MAX_PENDING_SAYS} say messages are waiting; "
-                                 "wait for their replies") from None
+            # in order with what follows (an interrupt stops it); a long text's later
+            # sentences resolve meanwhile, and its queued reply comes when they have
+            uid, rest = await runtime.begin(m.utterance)
+            if m.utterance.more:
+                self._control({"type": "queued", "request_id": m.request_id,
+                               "utterance_id": uid, "open": True})
+            elif rest.done():
+                await self._queued(m, uid, rest)
+            else:
+                task = asyncio.ensure_future(self._queued(m, uid, rest))
+                self._replies.add(task)
+                task.add_done_callback(self._replies.discard)
         elif isinstance(m, Append):
             await runtime.append(m.utterance_id, m.text)
         elif isinstance(m, AudioStart):

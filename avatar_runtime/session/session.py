@@ -67,6 +67,13 @@ def parse_model(model: type, value: Any, what: str) -> Any:
         raise ParameterError(f"bad {what}{f' at {loc}' if loc else ''}: {msg}") from None
 
 
+def _done() -> asyncio.Future:
+    """A future that is already done (an utterance with no rest to resolve)."""
+    future = asyncio.get_running_loop().create_future()
+    future.set_result(None)
+    return future
+
+
 def style_keyframes(engine: Engine, style: Style) -> tuple[np.ndarray, list[float]]:
     """(K, 128) z_style of each keyframe and their times in seconds."""
     values = style.values()
@@ -130,6 +137,7 @@ class AvatarSession:
         self.ttff_ms: list[float] = []
         """say() -> first frame of each utterance, in ms."""
         self._feeds: dict[str, Any] = {}
+        self._tasks: set[asyncio.Task] = set()
         self.fed = asyncio.Event()
         """Set when an open utterance gets a part or ends (the producer's wake-up)."""
         self.clock_start: float | None = None
@@ -148,12 +156,25 @@ class AvatarSession:
             raise AvatarError(f"this session stopped after an error: {self.error}")
 
     async def say(self, utterance: Utterance | str | dict) -> str:
-        """Queue an utterance; returns its id. Frames start once the one before it has ended;
-        said before ``frames()`` has a reader, it waits for the reader (the clock starts then).
+        """Queue an utterance; returns its id once it is resolved (its ``timelines`` entry is
+        there). Frames start once the one before it has ended; said before ``frames()`` has a
+        reader, it waits for the reader (the clock starts then).
 
         Raises:
             ParameterError / TextError / TimingError: a bad utterance (nothing is queued).
             TTSError: speech synthesis failed.
+        """
+        uid, rest = await self.begin(utterance)
+        await rest
+        return uid
+
+    async def begin(self, utterance: Utterance | str | dict) -> tuple[str, asyncio.Future]:
+        """Queue an utterance and return as soon as it is queued: (its id, a future done when
+        the rest is resolved). Only a long text has a rest (its later sentences); an error
+        there ends the utterance after what was spoken and is the future's exception.
+
+        Raises:
+            as ``say``, for the utterance or its first sentence.
         """
         self._check_open()
         utt = parse_model(Utterance, utterance, "utterance")
@@ -168,7 +189,7 @@ class AvatarSession:
             pieces = [utt.text] if utt.more else await loop.run_in_executor(
                 None, lambda: split_sentences(utt.text, max_chars=engine.frontend.max_chars))
             if utt.more or len(pieces) > 1:  # spoken sentence by sentence, as they come
-                return await self._say_growing(utt, pieces, styles[0], said)
+                return await self._begin_growing(utt, pieces, styles[0], said)
         tts = engine.tts if utt.spoken else None
         aligner = engine.aligner if utt.audio is not None else None
         timeline = await asyncio.get_running_loop().run_in_executor(None, lambda: resolve_timeline(
@@ -180,27 +201,37 @@ class AvatarSession:
         self.track.enqueue(uid, timeline, styles, times)
         if self._reading:
             self._start()
-        return uid
+        return uid, _done()
 
-    async def _say_growing(self, utt: Utterance, pieces: list[str], z: np.ndarray,
-                           said: float) -> str:
+    async def _begin_growing(self, utt: Utterance, pieces: list[str], z: np.ndarray,
+                             said: float) -> tuple[str, asyncio.Future]:
         """Long text (``pieces``, split up front) or an open one (``utt.more``)."""
         uid = uuid.uuid4().hex[:12]
         feed = TextFeed(self, uid, z, utt)
         self._said[uid] = said
         self._feeds[uid] = feed  # interruptible from here on
-        if utt.more:
-            await feed.push(utt.text or "")
-            return uid
+        try:
+            if utt.more:
+                await feed.push(utt.text or "")
+                return uid, _done()
+            await feed.speak(pieces[:1])
+        except BaseException:
+            self._feeds.pop(uid, None)
+            feed.cancel()
+            raise
+        task = asyncio.ensure_future(self._rest_of(uid, feed, pieces[1:]))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return uid, task
+
+    async def _rest_of(self, uid: str, feed: TextFeed, pieces: list[str]) -> None:
+        """A long text's later sentences; the utterance ends after them (or after what was
+        spoken before an error or an interrupt)."""
         try:
             await feed.speak(pieces)
-        except BaseException:
-            feed.finish()  # what was queued ends cleanly
-            raise
         finally:
             self._feeds.pop(uid, None)
-        self._keep(uid, feed.finish())
-        return uid
+            self._keep(uid, feed.finish())
 
     async def append(self, utterance_id: str, text: str) -> None:
         """More text for an open utterance (``say`` with ``more``); speaks what it completes.
@@ -450,5 +481,7 @@ class AvatarSession:
         for feed in self._feeds.values():
             feed.cancel()
         self._feeds.clear()
+        for task in list(self._tasks):
+            task.cancel()
         if self._owns_engine:
             await asyncio.get_running_loop().run_in_executor(None, self.engine.close)

@@ -153,5 +153,9 @@ def test_interrupting_open_and_long_utterances(engine, speech):
             with pytest.raises(ParameterError):
                 await s.feed_audio(live, b"\0\0" * 320)
             assert not s._feeds
+            long, rest = await s.begin(LONG)  # queued at its first sentence
+            assert not rest.done() and await s.interrupt(long) == [long]
+            await rest  # the later sentences stop; the timeline has what was spoken
+            assert len(s.timelines[long].visemes) < 100 and "." in s.timelines[long].text
 
     asyncio.run(run())
