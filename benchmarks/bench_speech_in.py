@@ -186,7 +186,7 @@ async def live_run(engine: Engine, pcm: np.ndarray, seed: int) -> dict:
         await feeder
         return {"latency_ms": (first - t0) * 1e3, "visemes": np.array(vis),
                 "audio": np.concatenate(audio), "repeated": s.repeated,
-                "underruns": s.underruns}
+                "underruns": s.underruns, "forced": s.forced}
 
 
 def live(engine: Engine, runs: int) -> dict:
@@ -213,6 +213,7 @@ def live(engine: Engine, runs: int) -> dict:
             "agree_words_whole": round(float((got["visemes"][:m] == words[:m]).mean()), 3),
             "repeated_frames": sum(r["repeated"] for r in results),
             "underrun_frames": sum(r["underruns"] for r in results),
+            "forced_frames": sum(r["forced"] for r in results),
         }
         print(f"live audio, {name}: {out[name]}", flush=True)
     return out

@@ -17,6 +17,7 @@ starts (its ``started`` event, its first frame) as soon as there is something to
 from __future__ import annotations
 
 import asyncio
+import threading
 from typing import Any
 
 import numpy as np
@@ -143,7 +144,14 @@ class TextFeed(Feed):
 
 
 class AudioFeed(Feed):
-    """Live audio, aligned as it arrives (``speech.live``)."""
+    """Live audio, aligned as it arrives (``speech.live``).
+
+    Frame ``k`` plays samples ``[k * spf, (k + 1) * spf)`` of the session-rate stream. The
+    aligner commits frames on a worker thread (``push``) or on the event loop (``force``, when
+    the renderer cannot wait); ``_take`` appends them in commit order with their samples, and
+    samples still inside the resampler when their frame is taken are silence there and dropped
+    when they come, so sound and mouth never drift.
+    """
 
     def __init__(self, session: Any, uid: str, z_style: np.ndarray, *, fmt: str,
                  sample_rate_hz: int) -> None:
@@ -154,15 +162,38 @@ class AudioFeed(Feed):
         self.aligner = LiveAligner(session.engine.aligner.recognizer, session.fps)
         self.alignment = "live"
         self._pcm = np.zeros(0, np.int16)  # session-rate samples not yet in a part
+        self._skip = 0  # samples already played as silence, to drop when they arrive
+        self._pcm_lock = threading.Lock()
         self.first_chunk: float | None = None
 
-    def _take(self, visemes: list[int]) -> None:
-        if not visemes:
+    def _samples(self, out: np.ndarray) -> None:
+        with self._pcm_lock:
+            drop = min(self._skip, len(out))
+            self._skip -= drop
+            self._pcm = np.concatenate([self._pcm, out[drop:]])
+
+    def _take(self) -> None:
+        """Append the frames committed so far (on the event loop)."""
+        visemes = self.aligner.take()
+        if not visemes or self.stopped:
             return
-        spf = self.rate_hz // self.session.fps
-        n = len(visemes) * spf
-        pcm, self._pcm = self._pcm[:n], self._pcm[n:]
+        n = len(visemes) * (self.rate_hz // self.session.fps)
+        with self._pcm_lock:
+            pcm, self._pcm = self._pcm[:n], self._pcm[n:]
+            self._skip += n - len(pcm)
         self.add(np.asarray(visemes, np.int64), pcm)
+
+    def force(self, frames: int) -> None:
+        """The renderer needs ``frames`` frames now: commit what the audio reaches."""
+        if self.clip is not None and not self.stopped:
+            self.aligner.force(frames)
+            self._take()
+
+    def add(self, visemes: np.ndarray, pcm: np.ndarray | None) -> None:
+        first = self.clip is None
+        super().add(visemes, pcm)
+        if first and self.clip is not None:
+            self.clip.on_starve = self.force
 
     async def push(self, data: bytes) -> None:
         """One chunk of audio (raises ``AudioError`` for a bad one; the stream goes on)."""
@@ -172,24 +203,28 @@ class AudioFeed(Feed):
             if self.audio.samples > MAX_OPEN_S * self.audio.rate_hz:
                 raise ParameterError(f"live audio may last at most {MAX_OPEN_S:g} s")
 
-            def work() -> list[int]:
+            def work() -> None:
                 p16, out = self.audio.push(data)
-                self._pcm = np.concatenate([self._pcm, out])
-                return self.aligner.feed(p16)
+                self._samples(out)
+                self.aligner.feed(p16)
 
-            self._take(await asyncio.get_running_loop().run_in_executor(None, work))
+            await asyncio.get_running_loop().run_in_executor(None, work)
+            self._take()
 
     async def end(self) -> Timeline:
         async with self.lock:
-            def work() -> list[int]:
+            def work() -> None:
                 p16, out = self.audio.flush()
-                self._pcm = np.concatenate([self._pcm, out])
-                return self.aligner.feed(p16) + self.aligner.finish()
+                self._samples(out)
+                self.aligner.feed(p16)
+                self.aligner.finish()
 
             if not self.stopped:
-                self._take(await asyncio.get_running_loop().run_in_executor(None, work))
+                await asyncio.get_running_loop().run_in_executor(None, work)
+                self._take()
             else:
                 self.aligner.close()
+            self.session.forced += self.aligner.forced
             return self.finish()
 
     def cancel(self) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -38,6 +39,10 @@ OPEN_TIMEOUT_S = 10.0
 """An open clip that has had no part for this long (while it played silence) closes itself."""
 OPEN_FRAMES = 10**9
 """The length an open clip reports to ``Track``: it has no end yet."""
+MOTION_BLOCK = 3000
+"""Frames of motion latents drawn at a time (2 minutes): a clip that grows past them draws
+the next block, its first step averaged with the last one's, as the motion bank joins its
+windows."""
 
 
 class GrowingClip:
@@ -46,18 +51,20 @@ class GrowingClip:
     Args:
         animator: the bundle's animation models.
         z_style: the utterance's style (128,).
-        motion: motion latents for ``max_frames`` frames (``MotionBank.latents``), or None.
+        motion: draws motion latents for n frames (``MotionBank.latents``), or None.
         fps: frames per second.
         rate_hz: the audio's sample rate, or 0 for a silent utterance.
         max_frames: the longest the clip may grow (parts past it are refused).
     """
 
-    def __init__(self, animator: Animator, z_style: np.ndarray, motion: Motion | None, *,
-                 fps: int, rate_hz: int, max_frames: int) -> None:
+    def __init__(self, animator: Animator, z_style: np.ndarray,
+                 motion: Callable[[int], Motion] | None, *, fps: int, rate_hz: int,
+                 max_frames: int) -> None:
         if rate_hz and rate_hz % fps:
             raise ParameterError(f"the audio rate {rate_hz} Hz is not a multiple of {fps} fps")
         self.animator, self.z = animator, np.asarray(z_style, np.float32)
-        self.motion, self.fps, self.rate_hz = motion, fps, rate_hz
+        self._draw, self.fps, self.rate_hz = motion, fps, rate_hz
+        self.motion: Motion | None = None
         self.spf = rate_hz // fps
         self.max_frames = max_frames
         self.visemes = np.full(max_frames, SIL, np.int64)
@@ -71,6 +78,9 @@ class GrowingClip:
         self._tail: tuple[int, np.ndarray] | None = None  # (first frame, predicted params)
         self._fed = time.monotonic()
         self._lock = threading.Lock()
+        self.on_starve: Callable[[int], None] | None = None
+        """Called (on the event loop) with the frames needed when the session can wait no
+        longer; a feed may then append what it can (live audio commits its best guess)."""
 
     def __len__(self) -> int:
         return self.write if self.final else OPEN_FRAMES
@@ -150,6 +160,22 @@ class GrowingClip:
         if time.monotonic() - self._fed > OPEN_TIMEOUT_S:
             self.final = True
 
+    def _more_motion(self) -> None:
+        """The next ``MOTION_BLOCK`` frames of motion latents, joined at one shared step."""
+        assert self._draw is not None
+        eyes, pose = self._draw(MOTION_BLOCK)
+        if self.motion is None:
+            self.motion = (eyes, pose)
+            return
+        old_eyes, old_pose = self.motion
+        ratio = len(eyes) // len(pose)
+        pose, eyes = pose.copy(), eyes.copy()
+        pose[0] = 0.5 * (old_pose[-1] + pose[0])
+        ramp = np.linspace(0.0, 1.0, ratio, dtype=np.float32)[:, None]
+        eyes[:ratio] = (1 - ramp) * old_eyes[-ratio:] + ramp * eyes[:ratio]
+        self.motion = (np.concatenate([old_eyes, eyes[ratio:]]),
+                       np.concatenate([old_pose, pose[1:]]))
+
     def _compute(self, t: int) -> None:
         """Frames ``[t, t + n)`` and the ``FADE`` predicted after them."""
         n = max(1, min(STEP, self.write - t))
@@ -160,7 +186,9 @@ class GrowingClip:
         vis = np.full(length, SIL, np.int64)
         vis[:self.write] = self.visemes[:self.write]
         motion = None
-        if self.motion is not None:
+        if self._draw is not None:
+            while self.motion is None or len(self.motion[1]) < length // f.pose_factor:
+                self._more_motion()
             motion = (self.motion[0][:length // f.eyes_factor],
                       self.motion[1][:length // f.pose_factor])
         end = min(length, t + n + FADE)

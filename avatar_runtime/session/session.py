@@ -118,6 +118,8 @@ class AvatarSession:
         self.fps = self.engine.fps
         self.underruns = 0
         """Frames of open utterances played as silence because their input came late."""
+        self.forced = 0
+        """Live-audio frames committed early because the renderer could not wait."""
         self._started: dict[str, asyncio.Event] = {}
         self._queue: FrameQueue | None = None
         self._max_video = max_video_queue
@@ -431,21 +433,26 @@ class AvatarSession:
     async def _wait_for_feed(self, loop: asyncio.AbstractEventLoop, start: float,
                              period: float) -> None:
         """An open utterance whose next frame has not arrived: wait for it until just before
-        that frame must render (``FEED_MARGIN_S``); unpaced, until it comes or closes."""
-        clip = self.track.starving()
-        if clip is None:
+        that frame must render (``FEED_MARGIN_S``; unpaced, until it comes or closes), then
+        ask its feed to commit what it has (live audio: its best guess so far), so that the
+        frame plays with its own audio instead of silence."""
+        starving = self.track.starving()
+        if starving is None:
             return
+        clip, need = starving
         deadline = start + self.track.cursor * period - FEED_MARGIN_S if self.realtime \
             else float("inf")
-        while self.track.starving() is clip:
+        while (now := self.track.starving()) is not None and now[0] is clip:
             self.fed.clear()
             left = deadline - loop.time()
             if left <= 0:
+                if clip.on_starve is not None:
+                    clip.on_starve(now[1])
                 return
             try:
                 await asyncio.wait_for(self.fed.wait(), None if left == float("inf") else left)
             except TimeoutError:
-                return
+                pass
 
     def _emit(self, tf: TrackFrame, rgba: np.ndarray, *, repeated: bool = False,
               cached: bool = False) -> None:

@@ -180,23 +180,24 @@ class Track:
         """Queue an utterance that grows while it plays (``GrowingClip``), starting with the
         part ``first`` (visemes) and its ``pcm``; returns the clip to append to."""
         with self._lock:
-            motion = None
+            draw = None
             if self.motion is not None:
-                motion = self.motion.latents(z_style, max_frames, self.rng)
-            clip = GrowingClip(self.animator, z_style, motion, fps=self.fps, rate_hz=rate_hz,
+                bank, rng = self.motion, np.random.default_rng(int(self.rng.integers(2**31)))
+                draw = lambda n: bank.latents(z_style, n, rng)  # noqa: E731 (blocks, on demand)
+            clip = GrowingClip(self.animator, z_style, draw, fps=self.fps, rate_hz=rate_hz,
                                max_frames=max_frames)
             clip.append(first, pcm)
             self.queue.append(Segment("utterance", clip, -1, uid))
             return clip
 
-    def starving(self) -> GrowingClip | None:
-        """The open clip the next frame would read past its known end, if any: the session
-        waits for its data rather than play silence at once."""
+    def starving(self) -> tuple[GrowingClip, int] | None:
+        """(the open clip, the frames it needs) when the next frame would read past its known
+        end: the session waits for its data rather than play silence at once."""
         with self._lock:
             cur = self.current
             if cur.kind == "utterance" and isinstance(cur.clip, GrowingClip) \
                     and not cur.clip.final and self.cursor - cur.start >= cur.clip.known:
-                return cur.clip
+                return cur.clip, self.cursor - cur.start + 1
             return None
 
     def play_now(self, uid: str, timeline: Timeline, styles: np.ndarray,

@@ -15,6 +15,8 @@ and resampled with state kept across chunks, to the aligner's 16 kHz and the ses
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from avatar_runtime.errors import AudioError
@@ -55,6 +57,10 @@ class LiveAligner:
         self.committed: list[int] = []
         self._last = SIL
         self._open = True
+        self._taken = 0
+        self.forced = 0
+        """Frames committed early because the renderer could not wait (``force``)."""
+        self._lock = threading.Lock()  # feed (a worker thread) and force (the event loop)
 
     def _segments(self) -> list[tuple[str, int, int]]:
         return [(s.word, s.start_frame, s.end_frame + 1) for s in (self.decoder.seg() or [])]
@@ -69,7 +75,11 @@ class LiveAligner:
     def feed(self, pcm: np.ndarray) -> list[int]:
         """Add 16 kHz samples; return the visemes of the frames this committed."""
         block = round(BLOCK_S * RATE_HZ)
-        self._buf = np.concatenate([self._buf, np.asarray(pcm, np.int16).reshape(-1)])
+        with self._lock:
+            return self._feed(np.asarray(pcm, np.int16).reshape(-1), block)
+
+    def _feed(self, pcm: np.ndarray, block: int) -> list[int]:
+        self._buf = np.concatenate([self._buf, pcm])
         out: list[int] = []
         while len(self._buf) >= block:
             chunk, self._buf = self._buf[:block], self._buf[block:]
@@ -100,28 +110,56 @@ class LiveAligner:
             k += 1
         return out
 
+    def take(self) -> list[int]:
+        """The frames committed since the last ``take``, in order (whichever thread committed
+        them)."""
+        with self._lock:
+            out = self.committed[self._taken:]
+            self._taken = len(self.committed)
+            return out
+
+    def force(self, frames: int) -> list[int]:
+        """Commit up to ``frames`` frames now, as far as the audio fed reaches, from the
+        current hypothesis (or the phone before, or silence): a renderer that cannot wait."""
+        with self._lock:
+            if not self._open:
+                return []
+            reach = min(frames, int(self.fed / RATE_HZ * self.fps))
+            segs = self._segments()
+            out = []
+            for k in range(len(self.committed), reach):
+                label = self._label(segs, k)
+                label = self._last if label is None else label
+                self._last = label
+                self.committed.append(label)
+                out.append(label)
+            self.forced += len(out)
+            return out
+
     def finish(self) -> list[int]:
         """Feed the rest, end the utterance and commit every remaining frame."""
-        if not self._open:
-            return []
-        if len(self._buf):
-            self.decoder.process_raw(self._buf.tobytes(), full_utt=False)
-            self.fed += len(self._buf)
-            self._buf = self._buf[:0]
-        self.decoder.end_utt()
-        self._open = False
-        out = self._commit(final=True)
-        self.recognizer.return_decoder(self.decoder)
-        return out
+        with self._lock:
+            if not self._open:
+                return []
+            if len(self._buf):
+                self.decoder.process_raw(self._buf.tobytes(), full_utt=False)
+                self.fed += len(self._buf)
+                self._buf = self._buf[:0]
+            self.decoder.end_utt()
+            self._open = False
+            out = self._commit(final=True)
+            self.recognizer.return_decoder(self.decoder)
+            return out
 
     def close(self) -> None:
         """Give the decoder back without committing (a stream cut off)."""
-        if self._open:
-            self._open = False
-            try:
-                self.decoder.end_utt()
-            finally:
-                self.recognizer.return_decoder(self.decoder)
+        with self._lock:
+            if self._open:
+                self._open = False
+                try:
+                    self.decoder.end_utt()
+                finally:
+                    self.recognizer.return_decoder(self.decoder)
 
 
 class _Resampler:

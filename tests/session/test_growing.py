@@ -159,3 +159,18 @@ def test_interrupting_open_and_long_utterances(engine, speech):
             assert len(s.timelines[long].visemes) < 100 and "." in s.timelines[long].text
 
     asyncio.run(run())
+
+
+def test_motion_latents_are_drawn_in_blocks_as_the_clip_grows(animator, motion, monkeypatch):
+    import avatar_runtime.session.growing as growing
+
+    monkeypatch.setattr(growing, "MOTION_BLOCK", 64)
+    z = np.zeros(128, np.float32)
+    rng = np.random.default_rng(0)
+    clip = GrowingClip(animator, z, lambda n: motion.latents(z, n, rng), fps=25, rate_hz=0,
+                       max_frames=1000)
+    clip.append(np.full(300, SIL))
+    pose = np.stack([clip.frame(None, t)[512:] for t in range(300)])
+    assert len(clip.motion[1]) * 16 >= 300 and np.isfinite(pose).all()
+    steps = np.abs(np.diff(pose, axis=0)).max(axis=1)
+    assert steps.max() < 5 * np.median(steps) + 1e-3  # no jump where the blocks join

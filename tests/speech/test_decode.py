@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 
 from avatar_runtime.errors import AudioError
-from avatar_runtime.speech.decode import check_speech, decode_audio, resample
+from avatar_runtime.speech.decode import MAX_AUDIO_BYTES, check_speech, decode_audio, resample
 from tests.speech.conftest import CONTAINERS, encode
 
 
@@ -76,3 +78,57 @@ def test_silence_and_noise_are_not_speech(speech):
         check_speech(decode_audio(encode(noise, rate, "wav"), rate))
     with pytest.raises(AudioError, match="at least 100 ms"):
         check_speech(decode_audio(encode(speech.pcm[:500], speech.sample_rate_hz, "wav"), rate))
+
+
+def test_an_hour_of_audio_is_refused_after_the_limit():
+    """An hour of MP3 (one silent frame repeated: 2 MB) stops decoding at the limit."""
+    import av
+
+    frames = []
+    buf = io.BytesIO()
+    with av.open(buf, "w", format="mp3") as c:
+        s = c.add_stream("libmp3lame", rate=8000, layout="mono")
+        s.bit_rate = 8000
+        pcm = av.AudioFrame.from_ndarray(np.zeros((1, 8000), np.int16), format="s16",
+                                         layout="mono")
+        pcm.sample_rate = 8000
+        r = av.AudioResampler(format=s.codec_context.codec.audio_formats[0].name,
+                              layout="mono", rate=8000)
+        for f in r.resample(pcm):
+            frames += [bytes(p) for p in s.encode(f)]
+    one = frames[len(frames) // 2]
+    hour = one * (3600 * 8000 // 576 + 1)  # 576 samples per MPEG-2.5 layer III frame
+    assert len(hour) < MAX_AUDIO_BYTES
+    with pytest.raises(AudioError, match="more than the limit of 120 s"):
+        decode_audio(hour, 16000)
+
+
+def test_live_opus_packets_decode_like_the_pcm(speech):
+    """Live audio as Opus packets (what a browser's MediaRecorder or WebRTC makes)."""
+    import av
+
+    from avatar_runtime.speech.live import LiveAudio
+
+    pcm48 = resample(speech.pcm, speech.sample_rate_hz, 48000)
+    enc = av.CodecContext.create("libopus", "w")
+    enc.sample_rate, enc.layout, enc.format = 48000, "mono", "s16"
+    packets = []
+    for i in range(0, len(pcm48) - 960, 960):
+        f = av.AudioFrame.from_ndarray(pcm48[None, i:i + 960], format="s16", layout="mono")
+        f.sample_rate = 48000
+        packets += [bytes(p) for p in enc.encode(f)]
+    live = LiveAudio("opus", 0, 22050)
+    asr, out = zip(*(live.push(p) for p in packets), strict=True)
+    got = np.concatenate(out)
+    assert abs(len(got) / 22050 - len(pcm48) / 48000) < 0.1
+    ref = resample(speech.pcm, speech.sample_rate_hz, 22050).astype(np.float32)
+    env = lambda x: np.abs(x[: len(x) // 441 * 441]).reshape(-1, 441).mean(1)  # noqa: E731
+    a, b = env(ref), env(got.astype(np.float32))
+    n = min(len(a), len(b))
+    assert max(np.corrcoef(a[:n - k], b[k:n])[0, 1] for k in range(4)) > 0.8
+    with pytest.raises(AudioError, match="Opus packet"):
+        live.push(b"\xff" * 3)
+    with pytest.raises(AudioError, match="whole 2-byte"):
+        LiveAudio("pcm_s16le", 16000, 22050).push(b"\x01")
+    with pytest.raises(AudioError, match="one of"):
+        LiveAudio("mp3", 16000, 22050)
