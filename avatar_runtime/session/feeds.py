@@ -129,7 +129,7 @@ class TextFeed(Feed):
             first = self.clip is None
             self.add(visemes, pcm)
             self.text.append(piece)
-            if first and len(pieces) > 1 and self.session._reading:
+            if first and len(pieces) > 1 and self.session._reading:  # (streamed text)
                 await self.session.wait_started(self.uid, FIRST_FRAME_WAIT_S)
 
     async def push(self, text: str) -> None:

@@ -32,7 +32,7 @@ from pydantic import ValidationError
 from avatar_runtime.bundle.loader import Bundle
 from avatar_runtime.errors import AvatarError, ParameterError
 from avatar_runtime.session.engine import Engine
-from avatar_runtime.session.feeds import AudioFeed, TextFeed
+from avatar_runtime.session.feeds import FIRST_FRAME_WAIT_S, AudioFeed, TextFeed
 from avatar_runtime.session.frames import (
     MAX_BACKLOG,
     AudioChunk,
@@ -230,6 +230,8 @@ class AvatarSession:
         """A long text's later sentences; the utterance ends after them (or after what was
         spoken before an error or an interrupt)."""
         try:
+            if self._reading:  # synthesized after the first frame, never competing with it
+                await self.wait_started(uid, FIRST_FRAME_WAIT_S)
             await feed.speak(pieces)
         finally:
             self._feeds.pop(uid, None)
