@@ -29,8 +29,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from avatar_runtime.session import Utterance
-from avatar_runtime.session.session import parse_model
-from avatar_runtime.session.utterance import Style
+from avatar_runtime.session.utterance import Style, parse_model
 from avatar_runtime.text.visemes import VISEMES, to_azure, to_polly
 
 MAGIC = b"AVTR"

@@ -12,12 +12,15 @@ starts (its ``started`` event, its first frame) as soon as there is something to
 
 ``end`` appends the trail silence, closes the clip and returns the utterance's ``Timeline``
 (every viseme frame, for the reply). Calls on one feed are serialised by its lock.
+``OpenUtterances`` holds the session's methods for them; ``AvatarSession`` inherits it.
 """
 
 from __future__ import annotations
 
 import asyncio
 import threading
+import time
+import uuid
 from typing import Any
 
 import numpy as np
@@ -28,9 +31,12 @@ from avatar_runtime.session.utterance import (
     AUDIO_RATE_HZ,
     LEAD_S,
     TRAIL_S,
+    Style,
     Timeline,
     Utterance,
+    parse_model,
     speak_piece,
+    style_keyframes,
 )
 from avatar_runtime.text.frames import frame_count
 from avatar_runtime.text.sentences import SentenceBuffer
@@ -230,3 +236,134 @@ class AudioFeed(Feed):
     def cancel(self) -> None:
         super().cancel()
         self.aligner.close()
+
+
+def done_future() -> asyncio.Future:
+    """A future that is already done (an utterance with no rest to resolve)."""
+    future = asyncio.get_running_loop().create_future()
+    future.set_result(None)
+    return future
+
+
+class OpenUtterances:
+    """``AvatarSession``'s methods for utterances that grow while they play (module
+    docstring): the long text's later sentences, streamed text and live audio."""
+
+    # set by AvatarSession
+    engine: Any
+    track: Any
+    fps: int
+    timelines: dict[str, Timeline]
+    _feeds: dict[str, Feed]
+    _said: dict[str, float]
+    _started: dict[str, asyncio.Event]
+    _tasks: set[asyncio.Task]
+    _reading: bool
+    max_duration_s: float
+    # and its _check_open(), _keep(uid, timeline) and _start()
+
+    async def _begin_growing(self, utt: Utterance, pieces: list[str], z: np.ndarray,
+                             said: float) -> tuple[str, asyncio.Future]:
+        """Long text (``pieces``, split up front) or an open one (``utt.more``)."""
+        uid = uuid.uuid4().hex[:12]
+        feed = TextFeed(self, uid, z, utt)
+        self._said[uid] = said
+        self._feeds[uid] = feed  # interruptible from here on
+        try:
+            if utt.more:
+                await feed.push(utt.text or "")
+                return uid, done_future()
+            await feed.speak(pieces[:1])
+        except BaseException:
+            self._feeds.pop(uid, None)
+            feed.cancel()
+            raise
+        task = asyncio.ensure_future(self._rest_of(uid, feed, pieces[1:]))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return uid, task
+
+    async def _rest_of(self, uid: str, feed: TextFeed, pieces: list[str]) -> None:
+        """A long text's later sentences; the utterance ends after them (or after what was
+        spoken before an error or an interrupt)."""
+        try:
+            if self._reading:  # synthesized after the first frame, never competing with it
+                await self.wait_started(uid, FIRST_FRAME_WAIT_S)
+            await feed.speak(pieces)
+        finally:
+            self._feeds.pop(uid, None)
+            self._keep(uid, feed.finish())
+
+    async def append(self, utterance_id: str, text: str) -> None:
+        """More text for an open utterance (``say`` with ``more``); speaks what it completes.
+
+        Raises:
+            ParameterError: no open text utterance ``utterance_id``.
+            TextError / TTSError: as ``say`` (the utterance stays open).
+        """
+        feed = self._feed(utterance_id, TextFeed)
+        if not feed.utt.more:
+            raise ParameterError(f"utterance {utterance_id!r} is not open for more text")
+        await feed.push(text)
+
+    async def open_audio(self, fmt: str = "pcm_s16le", sample_rate_hz: int = 16000, *,
+                         style: Any = None) -> str:
+        """Open a live-audio utterance; feed it with ``feed_audio`` and close it with ``end``.
+        The face follows the audio with at most ``speech.live.MAX_LAG_S`` of lookahead.
+
+        Raises:
+            AudioError: an unknown format or rate.
+            RecognizerUnavailableError: no PocketSphinx.
+        """
+        self._check_open()
+        z = style_keyframes(self.engine, parse_model(Style, style, "style"))[0][-1] \
+            if style is not None else self.track.style
+        uid = uuid.uuid4().hex[:12]
+        loop = asyncio.get_running_loop()
+        self._feeds[uid] = await loop.run_in_executor(None, lambda: AudioFeed(
+            self, uid, z, fmt=fmt, sample_rate_hz=sample_rate_hz))
+        return uid
+
+    async def feed_audio(self, utterance_id: str, data: bytes) -> None:
+        """One chunk of an open live-audio utterance (PCM bytes or one Opus packet)."""
+        feed = self._feed(utterance_id, AudioFeed)
+        if feed.first_chunk is None:
+            feed.first_chunk = self._said[utterance_id] = time.perf_counter()
+        await feed.push(data)
+
+    async def end(self, utterance_id: str) -> Timeline:
+        """Close an open utterance: it ends after what it has; returns its timeline."""
+        self._check_open()
+        feed = self._feeds.get(utterance_id)
+        if feed is None or (isinstance(feed, TextFeed) and not feed.utt.more):
+            raise ParameterError(f"no open utterance {utterance_id[:32]!r}")
+        del self._feeds[utterance_id]
+        if isinstance(feed, AudioFeed) and feed.first_chunk is None:
+            self._said[utterance_id] = time.perf_counter()
+        timeline = await feed.end()
+        self._keep(utterance_id, timeline)
+        return timeline
+
+    def _feed(self, uid: str, kind: type) -> Any:
+        self._check_open()
+        feed = self._feeds.get(uid)
+        if not isinstance(feed, kind):
+            what = "text" if kind is TextFeed else "live-audio"
+            raise ParameterError(f"no open {what} utterance {uid[:32]!r}")
+        return feed
+
+    def _opened(self, uid: str) -> None:
+        """A feed queued its utterance: the producer runs if there is a reader."""
+        if self._reading:
+            self._start()
+
+    async def wait_started(self, uid: str, timeout_s: float) -> None:
+        """Until ``uid``'s first frame is out (or ``timeout_s``): a long text's later sentences
+        are synthesized after it, so they never delay it."""
+        if uid not in self._said:  # out already (its TTFF was taken then)
+            return
+        event = self._started.setdefault(uid, asyncio.Event())
+        try:
+            await asyncio.wait_for(event.wait(), timeout_s)
+        except TimeoutError:
+            self._started.pop(uid, None)

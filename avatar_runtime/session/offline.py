@@ -17,9 +17,14 @@ import numpy as np
 
 from avatar_runtime.bundle.loader import Bundle
 from avatar_runtime.session.engine import Engine
-from avatar_runtime.session.session import parse_model, style_keyframes
 from avatar_runtime.session.track import Track, TrackFrame
-from avatar_runtime.session.utterance import Timeline, Utterance, resolve_timeline
+from avatar_runtime.session.utterance import (
+    Timeline,
+    Utterance,
+    parse_model,
+    resolve_timeline,
+    style_keyframes,
+)
 
 
 @dataclass(frozen=True)

@@ -27,12 +27,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from avatar_runtime.bundle.loader import Bundle
 from avatar_runtime.errors import AvatarError, ParameterError
 from avatar_runtime.session.engine import Engine
-from avatar_runtime.session.feeds import FIRST_FRAME_WAIT_S, AudioFeed, TextFeed
+from avatar_runtime.session.feeds import OpenUtterances, done_future
 from avatar_runtime.session.frames import (
     MAX_BACKLOG,
     AudioChunk,
@@ -42,7 +41,14 @@ from avatar_runtime.session.frames import (
     VideoFrame,
 )
 from avatar_runtime.session.track import Track, TrackFrame
-from avatar_runtime.session.utterance import Style, Timeline, Utterance, resolve_timeline
+from avatar_runtime.session.utterance import (
+    Style,
+    Timeline,
+    Utterance,
+    parse_model,
+    resolve_timeline,
+    style_keyframes,
+)
 from avatar_runtime.text.sentences import split_sentences
 
 KEEP_TIMELINES = 64
@@ -54,33 +60,7 @@ FEED_MARGIN_S = 0.08
 time); then it is silence (``GrowingClip``)."""
 
 
-def parse_model(model: type, value: Any, what: str) -> Any:
-    """``model.model_validate(value)`` with a one-sentence ``ParameterError`` on failure."""
-    if isinstance(value, model):
-        return value
-    try:
-        return model.model_validate(value)
-    except ValidationError as exc:
-        first = exc.errors(include_url=False, include_input=False)[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        msg = str(first["msg"]).removeprefix("Value error, ")
-        raise ParameterError(f"bad {what}{f' at {loc}' if loc else ''}: {msg}") from None
-
-
-def _done() -> asyncio.Future:
-    """A future that is already done (an utterance with no rest to resolve)."""
-    future = asyncio.get_running_loop().create_future()
-    future.set_result(None)
-    return future
-
-
-def style_keyframes(engine: Engine, style: Style) -> tuple[np.ndarray, list[float]]:
-    """(K, 128) z_style of each keyframe and their times in seconds."""
-    values = style.values()
-    return (np.stack([engine.z_style(v) for _, v in values]), [t for t, _ in values])
-
-
-class AvatarSession:
+class AvatarSession(OpenUtterances):
     """One avatar conversation (module docstring).
 
     Args:
@@ -187,6 +167,9 @@ class AvatarSession:
         else:
             styles, times = self.track.style[None], [0.0]
         loop = asyncio.get_running_loop()
+        if utt.more and len(times) > 1:
+            raise ParameterError("an open utterance (more) takes one style, not keyframes: "
+                                 "their times need the whole utterance")
         if utt.text is not None and len(times) == 1 and (utt.more or self.sentence_by_sentence):
             pieces = [utt.text] if utt.more else await loop.run_in_executor(
                 None, lambda: split_sentences(utt.text, max_chars=engine.frontend.max_chars))
@@ -203,111 +186,7 @@ class AvatarSession:
         self.track.enqueue(uid, timeline, styles, times)
         if self._reading:
             self._start()
-        return uid, _done()
-
-    async def _begin_growing(self, utt: Utterance, pieces: list[str], z: np.ndarray,
-                             said: float) -> tuple[str, asyncio.Future]:
-        """Long text (``pieces``, split up front) or an open one (``utt.more``)."""
-        uid = uuid.uuid4().hex[:12]
-        feed = TextFeed(self, uid, z, utt)
-        self._said[uid] = said
-        self._feeds[uid] = feed  # interruptible from here on
-        try:
-            if utt.more:
-                await feed.push(utt.text or "")
-                return uid, _done()
-            await feed.speak(pieces[:1])
-        except BaseException:
-            self._feeds.pop(uid, None)
-            feed.cancel()
-            raise
-        task = asyncio.ensure_future(self._rest_of(uid, feed, pieces[1:]))
-        self._tasks.add(task)
-        task.add_done_callback(self._tasks.discard)
-        return uid, task
-
-    async def _rest_of(self, uid: str, feed: TextFeed, pieces: list[str]) -> None:
-        """A long text's later sentences; the utterance ends after them (or after what was
-        spoken before an error or an interrupt)."""
-        try:
-            if self._reading:  # synthesized after the first frame, never competing with it
-                await self.wait_started(uid, FIRST_FRAME_WAIT_S)
-            await feed.speak(pieces)
-        finally:
-            self._feeds.pop(uid, None)
-            self._keep(uid, feed.finish())
-
-    async def append(self, utterance_id: str, text: str) -> None:
-        """More text for an open utterance (``say`` with ``more``); speaks what it completes.
-
-        Raises:
-            ParameterError: no open text utterance ``utterance_id``.
-            TextError / TTSError: as ``say`` (the utterance stays open).
-        """
-        feed = self._feed(utterance_id, TextFeed)
-        if not feed.utt.more:
-            raise ParameterError(f"utterance {utterance_id!r} is not open for more text")
-        await feed.push(text)
-
-    async def open_audio(self, fmt: str = "pcm_s16le", sample_rate_hz: int = 16000, *,
-                         style: Any = None) -> str:
-        """Open a live-audio utterance; feed it with ``feed_audio`` and close it with ``end``.
-        The face follows the audio with at most ``speech.live.MAX_LAG_S`` of lookahead.
-
-        Raises:
-            AudioError: an unknown format or rate.
-            RecognizerUnavailableError: no PocketSphinx.
-        """
-        self._check_open()
-        z = style_keyframes(self.engine, parse_model(Style, style, "style"))[0][-1] \
-            if style is not None else self.track.style
-        uid = uuid.uuid4().hex[:12]
-        loop = asyncio.get_running_loop()
-        self._feeds[uid] = await loop.run_in_executor(None, lambda: AudioFeed(
-            self, uid, z, fmt=fmt, sample_rate_hz=sample_rate_hz))
-        return uid
-
-    async def feed_audio(self, utterance_id: str, data: bytes) -> None:
-        """One chunk of an open live-audio utterance (PCM bytes or one Opus packet)."""
-        feed = self._feed(utterance_id, AudioFeed)
-        if feed.first_chunk is None:
-            feed.first_chunk = self._said[utterance_id] = time.perf_counter()
-        await feed.push(data)
-
-    async def end(self, utterance_id: str) -> Timeline:
-        """Close an open utterance: it ends after what it has; returns its timeline."""
-        self._check_open()
-        feed = self._feeds.get(utterance_id)
-        if feed is None or (isinstance(feed, TextFeed) and not feed.utt.more):
-            raise ParameterError(f"no open utterance {utterance_id[:32]!r}")
-        del self._feeds[utterance_id]
-        if isinstance(feed, AudioFeed) and feed.first_chunk is None:
-            self._said[utterance_id] = time.perf_counter()
-        timeline = await feed.end()
-        self._keep(utterance_id, timeline)
-        return timeline
-
-    def _feed(self, uid: str, kind: type) -> Any:
-        self._check_open()
-        feed = self._feeds.get(uid)
-        if not isinstance(feed, kind):
-            what = "text" if kind is TextFeed else "live-audio"
-            raise ParameterError(f"no open {what} utterance {uid[:32]!r}")
-        return feed
-
-    def _opened(self, uid: str) -> None:
-        """A feed queued its utterance: the producer runs if there is a reader."""
-        if self._reading:
-            self._start()
-
-    async def wait_started(self, uid: str, timeout_s: float) -> None:
-        """Until ``uid``'s first frame is out (or ``timeout_s``): a long text's later sentences
-        are synthesized after it, so they never delay it."""
-        event = self._started.setdefault(uid, asyncio.Event())
-        try:
-            await asyncio.wait_for(event.wait(), timeout_s)
-        except TimeoutError:
-            self._started.pop(uid, None)
+        return uid, done_future()
 
     def _keep(self, uid: str, timeline: Timeline) -> None:
         self.timelines[uid] = timeline

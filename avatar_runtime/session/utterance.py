@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from avatar_runtime.audio.tts import Speech, TTSEngine
 from avatar_runtime.errors import ParameterError
@@ -184,6 +184,25 @@ class Utterance(BaseModel):
     def spoken(self) -> bool:
         """Whether the TTS engine speaks this utterance (text, unless ``tts`` is False)."""
         return self.text is not None and self.tts is not False
+
+
+def parse_model(model: type, value: Any, what: str) -> Any:
+    """``model.model_validate(value)`` with a one-sentence ``ParameterError`` on failure."""
+    if isinstance(value, model):
+        return value
+    try:
+        return model.model_validate(value)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False, include_input=False)[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        msg = str(first["msg"]).removeprefix("Value error, ")
+        raise ParameterError(f"bad {what}{f' at {loc}' if loc else ''}: {msg}") from None
+
+
+def style_keyframes(engine: Any, style: Style) -> tuple[np.ndarray, list[float]]:
+    """(K, 128) z_style of each keyframe (through ``engine.z_style``) and their times in s."""
+    values = style.values()
+    return (np.stack([engine.z_style(v) for _, v in values]), [t for t, _ in values])
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile
 from pydantic import BaseModel, ConfigDict, Field
 
 from avatar_runtime.session import Style, Utterance
-from avatar_runtime.session.session import parse_model
+from avatar_runtime.session.utterance import parse_model
 from server.deps import AUTH, Key, State, errors
 from server.errors import Invalid
 from server.protocol import CloseCode, StreamClose
