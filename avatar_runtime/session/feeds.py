@@ -139,8 +139,16 @@ class TextFeed(Feed):
                 await self.session.wait_started(self.uid, FIRST_FRAME_WAIT_S)
 
     async def push(self, text: str) -> None:
-        """More text; speaks the sentences it completes."""
+        """More text; speaks the sentences it completes.
+
+        Raises:
+            ParameterError: the utterance was interrupted, or ended by itself after waiting
+                ``growing.OPEN_TIMEOUT_S`` for text.
+        """
         async with self.lock:
+            if self.stopped:
+                raise ParameterError(f"utterance {self.uid} has ended (interrupted, or nothing "
+                                     "came for too long); say a new one")
             await self.speak(self.buffer.push(text))
 
     async def end(self) -> Timeline:
@@ -205,7 +213,8 @@ class AudioFeed(Feed):
         """One chunk of audio (raises ``AudioError`` for a bad one; the stream goes on)."""
         async with self.lock:
             if self.stopped:
-                raise ParameterError("this utterance was interrupted")
+                raise ParameterError(f"utterance {self.uid} has ended (interrupted, or nothing "
+                                     "came for too long); open a new one")
             if self.audio.samples > MAX_OPEN_S * self.audio.rate_hz:
                 raise ParameterError(f"live audio may last at most {MAX_OPEN_S:g} s")
 

@@ -174,3 +174,22 @@ def test_motion_latents_are_drawn_in_blocks_as_the_clip_grows(animator, motion, 
     assert len(clip.motion[1]) * 16 >= 300 and np.isfinite(pose).all()
     steps = np.abs(np.diff(pose, axis=0)).max(axis=1)
     assert steps.max() < 5 * np.median(steps) + 1e-3  # no jump where the blocks join
+
+
+def test_an_open_utterance_that_starves_ends_by_itself(engine, monkeypatch):
+    import avatar_runtime.session.growing as growing
+
+    monkeypatch.setattr(growing, "OPEN_TIMEOUT_S", 0.3)
+
+    async def run():
+        async with AvatarSession(engine, seed=5) as s:  # paced: the wait has a deadline
+            uid = await s.say({"text": "Hi.", "more": True})
+            _, _, events = await asyncio.wait_for(collect(s, [uid]), 20)
+            assert [e.kind for e in events if e.utterance_id == uid] == ["started", "ended"]
+            assert s.track.current.kind == "idle"
+            with pytest.raises(ParameterError, match="has ended"):
+                await s.append(uid, " More.")
+            tl = await s.end(uid)  # closing it is still allowed and reports what played
+            assert tl.text == "Hi."
+
+    asyncio.run(run())
