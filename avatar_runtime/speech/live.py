@@ -21,7 +21,7 @@ import numpy as np
 
 from avatar_runtime.errors import AudioError
 from avatar_runtime.speech.decode import check_rate
-from avatar_runtime.speech.recognizer import FRAME_S, RATE_HZ, Recognizer, start
+from avatar_runtime.speech.recognizer import FRAME_S, OFFSET_S, RATE_HZ, Recognizer, start
 from avatar_runtime.text.visemes import SIL, phoneme_to_viseme
 
 BLOCK_S = 0.04
@@ -66,7 +66,7 @@ class LiveAligner:
         return [(s.word, s.start_frame, s.end_frame + 1) for s in (self.decoder.seg() or [])]
 
     def _label(self, segs: list[tuple[str, int, int]], k: int) -> int | None:
-        centre = int((k + 0.5) / self.fps / FRAME_S)
+        centre = int(((k + 0.5) / self.fps - OFFSET_S) / FRAME_S)
         for word, a, b in reversed(segs):
             if a <= centre < b:
                 return _viseme(word)

@@ -28,6 +28,10 @@ from avatar_runtime.text.timings import TimedPhoneme
 
 RATE_HZ = 16000
 FRAME_S = 0.01
+OFFSET_S = 0.0078
+"""Where a boundary between frames ``s - 1`` and ``s`` lies: midway between the centres of
+their 25.6 ms analysis windows, ``s * FRAME_S + OFFSET_S``. Measured on the evaluation's dev
+sentences, PocketSphinx's boundaries were 7 ms early without it (docs/speech.md)."""
 SPEED = {"maxhmmpf": 3000, "topn": 2}
 """Decoder settings: at most 3000 active HMMs per frame and 2 Gaussians; on the flite voices
 the words are the same as with the defaults in 0.6x the time."""
@@ -63,7 +67,12 @@ def _decode(decoder: Any, pcm: np.ndarray) -> None:
 
 def _phone(name: str, start: int, end: int) -> TimedPhoneme:
     sym = "sil" if name in _FILLERS else name
-    return TimedPhoneme(sym, start * FRAME_S, end * FRAME_S)
+    return TimedPhoneme(sym, frame_time(start), frame_time(end))
+
+
+def frame_time(frame: int) -> float:
+    """Seconds of the boundary before decoder frame ``frame`` (0 stays 0)."""
+    return frame * FRAME_S + OFFSET_S if frame > 0 else 0.0
 
 
 def transcript_words(transcript: str) -> list[str]:
@@ -100,7 +109,7 @@ class Recognizer:
         for s in segs:
             word = s.word.split("(")[0]  # "hello(2)": the second pronunciation
             if word not in _FILLERS and not word.startswith("["):
-                out.append((word, s.start_frame * FRAME_S, (s.end_frame + 1) * FRAME_S))
+                out.append((word, frame_time(s.start_frame), frame_time(s.end_frame + 1)))
         return out
 
     @staticmethod
