@@ -153,6 +153,8 @@ class Connection:
         self.audio_bucket = TokenBucket(AUDIO_MESSAGES_PER_S, 2 * AUDIO_MESSAGES_PER_S)
         self.live: str | None = None
         """The open live-audio utterance the client's binary messages feed."""
+        self.ended_live = False
+        """The last one ended under the client (its later chunks are dropped, not refused)."""
         self._replies: set[asyncio.Task] = set()  # queued replies of long texts
         self.frames_sent = 0
         self.done = asyncio.Event()
@@ -276,18 +278,23 @@ class Connection:
 
     async def _audio(self, data: bytes) -> None:
         """A binary message: audio of the open live utterance; without one, a policy close."""
-        if self.live is None:
-            raise StreamClose(CloseCode.POLICY, "binary_not_accepted",
-                              "binary messages are live audio, after audio_start only")
         if not self.audio_bucket.take():
             raise StreamClose(CloseCode.POLICY, "message_flood", "more than "
                               f"{AUDIO_MESSAGES_PER_S} audio messages a second")
+        if self.live is None:
+            if self.ended_live:  # its utterance ended under it: the rest of its audio goes
+                return
+            raise StreamClose(CloseCode.POLICY, "binary_not_accepted",
+                              "binary messages are live audio, after audio_start only")
         self.session.touch()
+        runtime = self.session.runtime
         try:
-            await self.session.runtime.feed_audio(self.live, data)
+            await runtime.feed_audio(self.live, data)
         except (ValueError, AvatarError) as exc:
             self._control({"type": "error", "code": _code(exc), "utterance_id": self.live,
                            "message": str(exc)[:500]})
+            if not runtime.is_open(self.live):  # interrupted or starved: say so once
+                self.live, self.ended_live = None, True
 
     async def _queued(self, m: Say, uid: str, rest: asyncio.Future) -> None:
         """``queued`` once the utterance is resolved (a long text: after its last sentence)."""
@@ -324,6 +331,7 @@ class Connection:
             if self.live is not None:
                 raise ValueError(f"live audio {self.live} is open; end it first")
             self.live = await runtime.open_audio(m.format, m.sample_rate_hz, style=m.style)
+            self.ended_live = False
             self._control({"type": "queued", "request_id": m.request_id,
                            "utterance_id": self.live, "open": True})
         elif isinstance(m, End):
@@ -336,7 +344,7 @@ class Connection:
         elif isinstance(m, Interrupt):
             stopped = await runtime.interrupt(m.utterance_id)
             if self.live in stopped:
-                self.live = None
+                self.live, self.ended_live = None, True
             self.queue.drop_utterances(set(stopped))
             if m.utterance_id is not None and not stopped:
                 self._control({"type": "error", "code": "not_found", "request_id": m.request_id,

@@ -353,6 +353,11 @@ class OpenUtterances:
         self._keep(utterance_id, timeline)
         return timeline
 
+    def is_open(self, utterance_id: str) -> bool:
+        """Whether ``utterance_id`` is open and still takes input."""
+        feed = self._feeds.get(utterance_id)
+        return feed is not None and not feed.stopped
+
     def _feed(self, uid: str, kind: type) -> Any:
         self._check_open()
         feed = self._feeds.get(uid)

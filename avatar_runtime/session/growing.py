@@ -67,7 +67,7 @@ class GrowingClip:
         self.motion: Motion | None = None
         self.spf = rate_hz // fps
         self.max_frames = max_frames
-        self.visemes = np.full(max_frames, SIL, np.int64)
+        self.visemes = np.full(max_frames + 1, SIL, np.int64)  # + the frame that ends it
         self.write = 0
         """Frames known (appended or filled with silence)."""
         self.final = False
@@ -152,9 +152,8 @@ class GrowingClip:
     def _underrun(self, t: int) -> None:
         """Frames up to ``t`` are silence: the input is late (or over, if it starved)."""
         n = t + 1 - self.write
-        if self.write + n > self.max_frames:
+        if t >= self.max_frames:  # full: this silent frame is its last
             self.final = True
-            return
         self.underruns += n
         self.write += n  # visemes there are already SIL; audio() returns silence
         if time.monotonic() - self._fed > OPEN_TIMEOUT_S:
@@ -181,7 +180,7 @@ class GrowingClip:
         n = max(1, min(STEP, self.write - t))
         f = self.animator.fields
         # the future past what is known reads as silence, far enough for the net's field
-        horizon = min(self.max_frames, max(self.write, t + n + FADE) + f.receptive_field)
+        horizon = max(self.write, t + n + FADE) + f.receptive_field
         length = f.padded_length(horizon)
         vis = np.full(length, SIL, np.int64)
         vis[:self.write] = self.visemes[:self.write]
