@@ -18,7 +18,7 @@ it prints
 * lip error: the lip vertices (mm, head at rest) of the default avatar's animation from the
   aligned timings against the same animation (same style, no motion noise) from the truth,
   with the same figure for the rule "closed mouth" (all silence) beside it for scale;
-* CPU seconds per second of audio.
+* CPU seconds per second of audio, warm (the decoders are loaded before the timing).
 
 The first ``--dev`` sentences were the only ones looked at while the aligner was written; the
 figures are over the rest.
@@ -170,6 +170,10 @@ def main() -> None:
     print(machine_line())
     tts = EspeakTTS()
     aligner = Aligner(tts)
+    # warm-up, not timed: the decoders load on first use (0.6 s of CPU, once per process)
+    warm = decode_audio(espeak_take(tts, SENTENCES[0])[0], 22050)
+    for method, with_text in METHODS:
+        aligner.align(warm, SENTENCES[0] if with_text else None, method=method)
     lips = Lips(str(Path(__file__).resolve().parent.parent / args.bundle))
     texts = SENTENCES[args.dev:args.sentences]
     takes: dict[str, list] = {"espeak-ng": [], "flite": []}
