@@ -133,14 +133,20 @@ class Aligner:
         Raises:
             AudioError: no speech in the audio (``decode.check_speech``), none recognised, or
                 (method ``"sphinx"`` alone) no alignment found.
+            ParameterError: an unknown ``method``, or one that needs a transcript without one.
             TextInputError: an empty or unspeakable transcript.
             RecognizerUnavailableError: PocketSphinx is needed and not installed.
         """
+        if method is not None and method not in WITH_TRANSCRIPT + WITHOUT_TRANSCRIPT:
+            raise ParameterError(f"method is one of {WITH_TRANSCRIPT + WITHOUT_TRANSCRIPT}, not "
+                                 f"{method!r}")
         check_speech(audio)
-        if transcript is not None and not transcript.strip():
-            transcript = None
+        if transcript is not None and not transcript.strip() or method in WITHOUT_TRANSCRIPT:
+            transcript = None  # (a method without a transcript ignores one)
         method = method or (self.with_transcript if transcript is not None
                             else self.without_transcript)
+        if transcript is None and method in WITH_TRANSCRIPT:
+            raise ParameterError(f"method {method!r} needs a transcript")
         pcm = resample(audio.pcm, audio.sample_rate_hz, ANALYSIS_HZ)
         duration = audio.duration_s
         if method == "phones":

@@ -130,3 +130,14 @@ def test_missing_recognizer_says_what_to_install(monkeypatch, speech):
     audio = decode_audio(encode(speech.pcm, speech.sample_rate_hz, "wav"), 22050)
     with pytest.raises(RecognizerUnavailableError, match="pip install"):
         Aligner(recognizer=Recognizer()).align(audio)
+
+
+def test_methods_are_checked_and_a_method_without_transcript_ignores_one(aligner, speech):
+    from avatar_runtime.errors import ParameterError
+
+    audio = decode_audio(encode(speech.pcm, speech.sample_rate_hz, "wav"), 22050)
+    with pytest.raises(ParameterError, match="method is one of"):
+        aligner.align(audio, SENTENCE, method="bogus")
+    assert aligner.align(audio, SENTENCE, method="phones").transcript == ""
+    with pytest.raises(ParameterError, match="needs a transcript"):
+        aligner.align(audio, "  ", method="warp")
