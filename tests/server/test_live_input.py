@@ -140,3 +140,19 @@ def test_bad_live_messages_are_errors_and_the_stream_goes_on(server, message, wo
             await wait_free(server)
 
     run(go())
+
+
+@pytest.mark.parametrize("path, size", [("/v1/sessions", 3_000_000),
+                                        ("/v1/sessions/none/say", 20_000_000)])
+def test_an_oversized_upload_gets_its_413_while_still_sending(server, path, size):
+    """urllib sends the whole body before it reads: the server drains it, then answers 413
+    (it used to close first, and the client saw a connection reset)."""
+    import urllib.error
+    import urllib.request
+
+    req = urllib.request.Request(server.url + path, data=b"x" * size, method="POST",
+                                 headers={"Content-Type": "application/json"})
+    with pytest.raises(urllib.error.HTTPError) as caught:
+        urllib.request.urlopen(req, timeout=30)
+    assert caught.value.code == 413
+    assert json.loads(caught.value.read())["error"]["code"] == "payload_too_large"
