@@ -83,17 +83,20 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
-def _b64_file(path: Path) -> str:
-    import base64
-
+def _read(path: Path) -> bytes:
     try:
-        return base64.b64encode(Path(path).read_bytes()).decode("ascii")
+        return Path(path).read_bytes()
     except OSError as err:
         raise AvatarError(f"cannot read {path}: {err.strerror or err}") from None
 
 
-def _align(args: argparse.Namespace) -> int:
+def _b64_file(path: Path) -> str:
     import base64
+
+    return base64.b64encode(_read(path)).decode("ascii")
+
+
+def _align(args: argparse.Namespace) -> int:
     import json
     import time
 
@@ -101,8 +104,7 @@ def _align(args: argparse.Namespace) -> int:
     from avatar_runtime.speech.decode import MAX_AUDIO_S
     from avatar_runtime.text.visemes import VISEMES
 
-    data = base64.b64decode(_b64_file(args.audio))
-    audio = decode_audio(data, 16000, max_s=max(MAX_AUDIO_S, args.max_seconds))
+    audio = decode_audio(_read(args.audio), 16000, max_s=max(MAX_AUDIO_S, args.max_seconds))
     t0 = time.process_time()
     found = Aligner().align(audio, args.transcript, method=args.method)
     cpu = time.process_time() - t0

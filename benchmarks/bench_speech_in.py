@@ -53,19 +53,6 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q))
 
 
-async def _first_frame(s: AvatarSession, start, stop_at_end: bool = True) -> float:
-    """Await ``start()`` (returns the uid), then the utterance's first frame; ms."""
-    t0 = time.perf_counter()
-    frames = s.frames()
-    uid = await start()
-    async for item in frames:
-        if isinstance(item, VideoFrame) and item.utterance_id == uid:
-            ms = (time.perf_counter() - t0) * 1e3
-            await s.interrupt()
-            return ms
-    raise RuntimeError("the stream ended")
-
-
 async def ttff_long(engine: Engine, sentences: int, runs: int, *, whole: bool) -> list[float]:
     text = " ".join([SENTENCE] * sentences)
     out = []

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from avatar_runtime.encode import LiveStreamEncoder
-from avatar_runtime.errors import AvatarError
+from avatar_runtime.errors import AudioError, AvatarError
 from avatar_runtime.session import AudioChunk, Event, VideoFrame
 from server.auth import TokenBucket
 from server.protocol import (
@@ -63,8 +63,6 @@ are 50."""
 
 
 def _code(exc: BaseException) -> str:
-    from avatar_runtime.errors import AudioError
-
     return "invalid_audio" if isinstance(exc, AudioError) else "invalid_request"
 
 

@@ -85,11 +85,6 @@ class GrowingClip:
     def __len__(self) -> int:
         return self.write if self.final else OPEN_FRAMES
 
-    @property
-    def known(self) -> int:
-        """Frames appended so far (for the session's wait)."""
-        return self.write
-
     def append(self, visemes: np.ndarray, pcm: np.ndarray | None = None) -> int:
         """Add a part at the end; returns its first frame. ``pcm`` (rate / fps samples per
         frame; shorter is padded with silence, longer cut) is required iff the clip has audio.

@@ -196,7 +196,7 @@ class Track:
         with self._lock:
             cur = self.current
             if cur.kind == "utterance" and isinstance(cur.clip, GrowingClip) \
-                    and not cur.clip.final and self.cursor - cur.start >= cur.clip.known:
+                    and not cur.clip.final and self.cursor - cur.start >= cur.clip.write:
                 return cur.clip, self.cursor - cur.start + 1
             return None
 

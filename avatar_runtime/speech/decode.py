@@ -123,17 +123,35 @@ def _reason(err: BaseException) -> str:
     return text[:200]
 
 
+class StreamResampler:
+    """Mono int16 from ``from_hz`` to ``to_hz`` with PyAV, its filter state kept across pushes
+    (live audio, chunk by chunk); ``push(None)`` flushes what the filter holds."""
+
+    def __init__(self, from_hz: int, to_hz: int) -> None:
+        self.from_hz = from_hz
+        self._r = av.AudioResampler(format="s16", layout="mono", rate=to_hz)
+
+    def push(self, pcm: np.ndarray | None) -> np.ndarray:
+        if pcm is None:
+            frames = self._r.resample(None)
+        else:
+            pcm = np.ascontiguousarray(pcm, np.int16).reshape(-1)
+            if pcm.size == 0:
+                return np.zeros(0, np.int16)
+            frame = av.AudioFrame.from_ndarray(pcm[None], format="s16", layout="mono")
+            frame.sample_rate = self.from_hz
+            frames = self._r.resample(frame)
+        out = [f.to_ndarray().reshape(-1) for f in frames]
+        return np.concatenate(out) if out else np.zeros(0, np.int16)
+
+
 def resample(pcm: np.ndarray, from_hz: int, to_hz: int) -> np.ndarray:
     """Mono int16 ``pcm`` from ``from_hz`` to ``to_hz`` (PyAV's resampler; a copy either way)."""
     pcm = np.ascontiguousarray(pcm, np.int16).reshape(-1)
     if from_hz == to_hz or pcm.size == 0:
         return pcm.copy()
-    resampler = av.AudioResampler(format="s16", layout="mono", rate=to_hz)
-    frame = av.AudioFrame.from_ndarray(pcm[None, :], format="s16", layout="mono")
-    frame.sample_rate = from_hz
-    out = [f.to_ndarray().reshape(-1) for f in resampler.resample(frame)]
-    out += [f.to_ndarray().reshape(-1) for f in resampler.resample(None)]
-    return np.concatenate(out) if out else np.zeros(0, np.int16)
+    r = StreamResampler(from_hz, to_hz)
+    return np.concatenate([r.push(pcm), r.push(None)])
 
 
 def frame_levels(pcm: np.ndarray, rate_hz: int, hop_s: float = 0.01) -> np.ndarray:

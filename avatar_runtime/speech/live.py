@@ -4,8 +4,8 @@
 incrementally: the audio is fed in fixed ``BLOCK_S`` blocks whatever sizes it arrives in, and
 after each block, every 25 fps frame whose centre lies ``MARGIN_S`` or more behind the audio
 decoded so far is committed from the current best hypothesis, never to change. A frame the
-hypothesis does not reach yet is committed anyway once it is ``MAX_LAG_S`` behind (as the
-phone before it, or silence). ``finish`` commits the rest from the final hypothesis. So the
+hypothesis does not reach yet is committed anyway once it is ``MAX_LAG_S`` behind (as
+silence). ``finish`` commits the rest from the final hypothesis. So the
 result depends on the audio alone, never on how it was chunked, and the lookahead (the delay a
 live face adds) is bounded by ``MAX_LAG_S``.
 
@@ -20,7 +20,7 @@ import threading
 import numpy as np
 
 from avatar_runtime.errors import AudioError
-from avatar_runtime.speech.decode import check_rate
+from avatar_runtime.speech.decode import StreamResampler, check_rate
 from avatar_runtime.speech.recognizer import FRAME_S, OFFSET_S, RATE_HZ, Recognizer, start
 from avatar_runtime.text.visemes import SIL, phoneme_to_viseme
 
@@ -162,30 +162,6 @@ class LiveAligner:
                     self.recognizer.return_decoder(self.decoder)
 
 
-class _Resampler:
-    """Mono s16 at ``from_hz`` to ``to_hz``, keeping the filter's state across pushes."""
-
-    def __init__(self, from_hz: int, to_hz: int) -> None:
-        import av
-
-        self.from_hz, self.to_hz = from_hz, to_hz
-        self._r = av.AudioResampler(format="s16", layout="mono", rate=to_hz)
-        self._av = av
-
-    def push(self, pcm: np.ndarray | None) -> np.ndarray:
-        if pcm is None:
-            frames = self._r.resample(None)
-        else:
-            if pcm.size == 0:
-                return np.zeros(0, np.int16)
-            f = self._av.AudioFrame.from_ndarray(np.ascontiguousarray(pcm, np.int16)[None],
-                                                 format="s16", layout="mono")
-            f.sample_rate = self.from_hz
-            frames = self._r.resample(f)
-        out = [f.to_ndarray().reshape(-1) for f in frames]
-        return np.concatenate(out) if out else np.zeros(0, np.int16)
-
-
 class LiveAudio:
     """A client's live audio: chunks in, (16 kHz for the aligner, ``out_hz`` to play) out.
 
@@ -205,7 +181,7 @@ class LiveAudio:
         self.fmt = fmt
         rate = 48000 if fmt == "opus" else check_rate(sample_rate_hz)
         self.rate_hz = rate
-        self._to_asr, self._to_out = _Resampler(rate, RATE_HZ), _Resampler(rate, out_hz)
+        self._to_asr, self._to_out = StreamResampler(rate, RATE_HZ), StreamResampler(rate, out_hz)
         self._opus = None
         if fmt == "opus":
             import av

@@ -136,6 +136,15 @@ async def read_until(ws, kind: str, *, utterance_id: str | None = None,  # noqa:
                 return texts, binaries
 
 
+async def wait_free(server, timeout_s: float = 3.0) -> float:
+    """Seconds until no session is left."""
+    t0 = time.perf_counter()
+    while server.state.manager.sessions:
+        assert time.perf_counter() - t0 < timeout_s, "the session was not freed"
+        await asyncio.sleep(0.01)
+    return time.perf_counter() - t0
+
+
 def free_port() -> int:
     """A TCP port nothing listens on now (for a server that must keep its port)."""
     import socket

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from avatar_runtime.speech.decode import resample
-from tests.server.conftest import connect, live_server, new_session, read_until, run
+from tests.server.conftest import (
+    connect,
+    live_server,
+    new_session,
+    read_until,
+    run,
+    wait_free,
+)
 
 
 @pytest.fixture(scope="module")
@@ -23,14 +30,6 @@ def server(bundles):
         assert s.metric("active_sessions") == 0 and not s.state.manager.sessions
         assert abs(s.metric("asyncio_tasks") - tasks) <= 2
         assert s.logs.tracebacks() == []
-
-
-async def wait_free(server, timeout_s: float = 3.0) -> float:
-    t0 = time.perf_counter()
-    while server.state.manager.sessions:
-        assert time.perf_counter() - t0 < timeout_s, "the session was not freed"
-        await asyncio.sleep(0.01)
-    return time.perf_counter() - t0
 
 
 def test_streamed_text_plays_as_it_comes(server):
@@ -77,6 +76,7 @@ def test_live_audio_follows_the_speech_and_reports_its_latency(server, speech):
                 texts, _ = await read_until(ws, "queued")
                 uid = texts[-1]["utterance_id"]
                 first_video: list[float] = []
+                errors: list[dict] = []
 
                 async def reader():
                     while True:
@@ -87,8 +87,10 @@ def test_live_audio_follows_the_speech_and_reports_its_latency(server, speech):
                             h, _ = unpack(m)
                             if h["kind"] == 1 and h["utterance_id"] == uid and not first_video:
                                 first_video.append(time.perf_counter())
-                        elif json.loads(m)["type"] == "ended":
+                        elif (msg := json.loads(m))["type"] == "ended":
                             return
+                        elif msg["type"] == "error":
+                            errors.append(msg)
 
                 task = asyncio.ensure_future(reader())
                 t0 = time.perf_counter()
@@ -98,6 +100,8 @@ def test_live_audio_follows_the_speech_and_reports_its_latency(server, speech):
                 await ws.send(b"\x01")  # an odd byte count: an error, the stream goes on
                 await ws.send(json.dumps({"type": "end", "utterance_id": uid}))
                 await asyncio.wait_for(task, 30)
+                assert [e["code"] for e in errors] == ["invalid_audio"]
+                assert "whole 2-byte samples" in errors[0]["message"]
                 latency = (first_video[0] - t0) * 1e3
                 print(f"live audio: first video frame {latency:.0f} ms after the first chunk")
             await wait_free(server)

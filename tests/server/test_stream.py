@@ -17,7 +17,14 @@ import pytest
 import websockets
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from tests.server.conftest import connect, live_server, new_session, read_until, run
+from tests.server.conftest import (
+    connect,
+    live_server,
+    new_session,
+    read_until,
+    run,
+    wait_free,
+)
 
 SENTENCE = "Hello, I am your assistant. How can I help?"
 ISSUED: list[str] = []
@@ -62,15 +69,6 @@ async def say_once(server, text: str, **options) -> tuple[dict, dict, list[dict]
             texts, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
         await wait_free(server)
     return ready, said, texts, frames
-
-
-async def wait_free(server, timeout_s: float = 3.0) -> float:
-    """Seconds until no session is left."""
-    t0 = time.perf_counter()
-    while server.state.manager.sessions:
-        assert time.perf_counter() - t0 < timeout_s, "the session was not freed"
-        await asyncio.sleep(0.01)
-    return time.perf_counter() - t0
 
 
 async def close_code(ws) -> tuple[int, list[dict]]:  # noqa: ANN001
