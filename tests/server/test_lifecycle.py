@@ -166,8 +166,14 @@ def test_avatar_serve_refuses_unsafe_settings(env, message):
     assert proc.returncode == 1 and message in out and "Traceback" not in out
 
 
-def test_a_huge_chunked_body_is_refused_without_buffering_it(bundles):
+@pytest.mark.parametrize("path", ["/v1/sessions", "/v1/render"])
+def test_a_huge_chunked_body_is_refused_without_buffering_it(bundles, path):
+    """At most the route's limit is buffered (the routes that take audio have a larger one);
+    the rest is drained, never kept."""
     with live_server(bundles) as server:
+        settings = server.settings
+        limit = settings.max_body_bytes if path == "/v1/sessions" \
+            else settings.max_audio_bytes * 4 // 3 + settings.max_body_bytes
         rss0 = server.metric("process_resident_bytes")
         sent = 0
 
@@ -179,12 +185,12 @@ def test_a_huge_chunked_body_is_refused_without_buffering_it(bundles):
                 yield chunk
 
         try:
-            r = httpx.post(f"{server.url}/v1/render", content=body(),
+            r = httpx.post(f"{server.url}{path}", content=body(),
                            headers={"content-type": "application/json"}, timeout=30)
             assert r.status_code == 413 and r.json()["error"]["code"] == "payload_too_large"
         except httpx.HTTPError:
             pass  # the server answered and closed while the client was still sending
-        assert server.metric("process_resident_bytes") - rss0 < 10 * 2**20
+        assert server.metric("process_resident_bytes") - rss0 < limit + 10 * 2**20
         assert httpx.get(f"{server.url}/livez").status_code == 200
 
 
