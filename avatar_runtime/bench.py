@@ -11,8 +11,9 @@ Figures (``--json``: one object with these keys):
 * ``fps_aggregate_2``: frames per second of two unpaced sessions on one engine, together;
 * ``ttff_ms_p50`` / ``ttff_ms_p95``: ``say()`` to the utterance's first frame, in a paced session
   that is idling, over ``--ttff-runs`` utterances;
-* ``realtime``: the share of repeated (late) frames in 1 and 2 paced sessions saying the same
-  text, after their first second;
+* ``realtime``: the share of slots without a fresh image (repeated because rendering ran late,
+  or lost on the way: slots are counted by pts) in 1 and 2 paced sessions saying the same text,
+  after their first second;
 * ``av_sync_ms_max``: the largest gap between a viseme's onset in the video and its phoneme's
   onset in the TTS audio, in a TTS utterance as the session emits them;
 * ``peak_rss_mb``, ``machine`` (CPU, cores, GL renderer, ORT version and providers);
@@ -97,14 +98,18 @@ SETTLE_FRAMES = 25
 
 
 async def _realtime(engine: Engine, sessions: int, text: str) -> float:
-    """Share of repeated frames over ``sessions`` paced sessions saying ``text``, after their
-    first ``SETTLE_FRAMES``."""
+    """Share of the slots of ``sessions`` paced sessions saying ``text``, after their first
+    ``SETTLE_FRAMES``, that showed no fresh image: repeated, or never reached the reader (a slot
+    is counted by pts, so a frame lost on the way counts too)."""
     async def one(seed: int) -> tuple[int, int]:
         async with AvatarSession(engine, realtime=True, seed=seed) as s:
             uid = await s.say(text)
             frames = [i for i in await _drain(s, uid) if isinstance(i, VideoFrame)]
             frames = frames[SETTLE_FRAMES:]
-            return sum(f.repeated for f in frames), len(frames)
+            if not frames:
+                return 0, 0
+            slots = frames[-1].pts - frames[0].pts + 1
+            return slots - sum(not f.repeated for f in frames), slots
 
     results = await asyncio.gather(*(one(k) for k in range(sessions)))
     return sum(r for r, _ in results) / max(1, sum(n for _, n in results))

@@ -46,7 +46,7 @@ class Avatar:
         """The engine's start-up calibration."""
         return self.engine.capacity
 
-    def summary(self, *, brief: bool = False) -> dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
         m = self.engine.manifest
         styles = [{"name": name, "point": None if p.point_2d is None else list(p.point_2d),
                    "description": p.description} for name, p in m.styles.items()]
@@ -54,8 +54,6 @@ class Avatar:
                                "width": self.engine.size[0], "height": self.engine.size[1],
                                "default_style": self.engine.default_style, "styles": styles,
                                "formats": list(VIDEO_FORMATS), "tier": self.engine.tier}
-        if brief:
-            return out
         sm = m.style_map
         out |= {
             "dims": m.dims.model_dump(),

@@ -18,6 +18,7 @@ Every 4xx and 5xx body is ``{"error": {"code": str, "message": str}}`` (plus ``r
 from __future__ import annotations
 
 import logging
+import math
 from http import HTTPStatus
 
 from fastapi import FastAPI, Request
@@ -121,7 +122,7 @@ def error_response(status: int, code: str, message: str,
     """The one error response shape (with ``Retry-After`` when given)."""
     headers, extra = {}, {}
     if retry_after_s is not None:
-        seconds = max(1, round(retry_after_s))
+        seconds = max(1, math.ceil(retry_after_s))  # waiting exactly this long is enough
         headers["Retry-After"] = str(seconds)
         extra["retry_after_s"] = seconds
     return JSONResponse(error_body(code, message, **extra), status_code=status, headers=headers)

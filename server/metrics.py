@@ -6,7 +6,8 @@ dashboards, the HPA (ops) and the reliability tests read::
     active_sessions                 gauge     sessions that hold a slot (connected or not)
     sessions_total{outcome}         counter   ended sessions by how they ended (``OUTCOMES``)
     frames_sent_total               counter   video frames written to WebSockets
-    frames_dropped_total            counter   video frames dropped for slow connections
+    frames_dropped_total{where}     counter   video frames dropped: ``server`` (its pipeline fell
+                                              behind the clock), ``connection`` (a slow client)
     send_queue_depth                gauge     messages waiting in all outbound queues
     ttff_seconds                    histogram say -> first frame of the utterance
     stage_seconds{stage}            histogram compute per frame, by stage (decode/raster/refine)
@@ -49,8 +50,11 @@ class Metrics:
         for outcome in OUTCOMES:
             self.sessions_total.labels(outcome)
         self.frames_sent = Counter("frames_sent_total", "Video frames sent", registry=r)
-        self.frames_dropped = Counter("frames_dropped_total",
-                                      "Video frames dropped for slow connections", registry=r)
+        self.frames_dropped = Counter("frames_dropped_total", "Video frames dropped, by where: "
+                                      "the server's pipeline behind the clock, or a slow "
+                                      "connection", ["where"], registry=r)
+        for where in ("server", "connection"):
+            self.frames_dropped.labels(where)
         self.send_queue_depth = Gauge("send_queue_depth", "Messages in outbound queues",
                                       registry=r)
         self.ttff = Histogram("ttff_seconds", "say -> first frame", registry=r,

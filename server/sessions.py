@@ -65,6 +65,7 @@ class ServerSession:
         return {"session_id": self.id, "avatar": self.avatar.id, "connected": c is not None,
                 "speaking": self.speaking, "frames_sent": 0 if c is None else c.frames_sent,
                 "frames_dropped": 0 if c is None else c.frames_dropped,
+                "dropped": {"server": 0, "connection": 0} if c is None else c.dropped,
                 "idle_s": round(time.monotonic() - self.last_activity, 2)}
 
 

@@ -87,9 +87,11 @@ class Settings(BaseSettings):
     calibrate_s: Annotated[float, Field(gt=0, le=60)] = 2.0
     """Seconds the start-up calibration renders, split over the tiers."""
     max_sessions_per_key: Annotated[int, Field(ge=1, le=1024)] = 2
-    """Sessions one API key may hold at once (429 beyond)."""
+    """Sessions one API key may hold at once (429 beyond). Without API keys every caller is the
+    one key ``anonymous``: the limit is for all of them together."""
     sessions_per_minute_per_key: Annotated[int, Field(ge=1, le=100_000)] = 10
-    """Session creations a key may make in any 60 s."""
+    """Session creations a key may make in any 60 s (429 beyond). Without API keys every caller
+    is the one key ``anonymous``: the limit is for all of them together."""
     api_keys: list[SecretStr] = []
     """Bearer keys for REST; empty: the API is open, which is only allowed on a loopback host."""
     allowed_origins: list[str] = []

@@ -80,6 +80,9 @@ class Outbound:
     pts: int
     utterance_id: str | None = None
     video: bool = False
+    """A raw video frame: dropped first when the client is slow."""
+    frame: bool = False
+    """A video frame, raw or encoded: counted in ``frames_sent`` once written."""
 
 
 class OutQueue:
@@ -111,7 +114,7 @@ class OutQueue:
 
     def _dropped(self, n: int) -> None:
         self.dropped += n
-        self._metrics.frames_dropped.inc(n)
+        self._metrics.frames_dropped.labels("connection").inc(n)
         self._metrics.send_queue_depth.dec(n)
 
     def drop_utterances(self, ids: set[str]) -> None:
@@ -170,8 +173,15 @@ class Connection:
             self._encode_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="encode")
 
     @property
+    def dropped(self) -> dict[str, int]:
+        """Video frames dropped: by the server (its pipeline fell behind the clock before
+        sending, e.g. an encoder slower than real time) and for this connection (a slow
+        client)."""
+        return {"server": self.session.runtime.dropped, "connection": self.queue.dropped}
+
+    @property
     def frames_dropped(self) -> int:
-        return self.queue.dropped
+        return sum(self.dropped.values())
 
     def request_close(self, close: StreamClose, outcome: str) -> None:
         """Ask the connection to end with ``close`` (from the manager: DELETE, idle, drain)."""
@@ -269,10 +279,17 @@ class Connection:
                                   f"{self.state.settings.control_messages_per_s:g} messages a "
                                   "second")
             self.session.touch()
+            m = None
             try:
-                await self._handle(parse_client(text, tts=self.session.tts))
+                m = parse_client(text, tts=self.session.tts)
+                await self._handle(m)
             except (ValueError, AvatarError) as exc:
-                self._control({"type": "error", "code": _code(exc), "message": str(exc)[:500]})
+                error = {"type": "error", "code": _code(exc), "message": str(exc)[:500]}
+                request_id = getattr(m, "request_id", None) if m is not None \
+                    else _request_id(text)
+                if request_id is not None:  # echoed, so a client can tell which one failed
+                    error["request_id"] = request_id
+                self._control(error)
 
     async def _audio(self, data: bytes) -> None:
         """A binary message: audio of the open live utterance; without one, a policy close."""
@@ -356,9 +373,14 @@ class Connection:
     async def _pump(self) -> None:
         runtime, fps = self.session.runtime, self.session.avatar.engine.fps
         limit = round(self.state.settings.slow_client_lag_s * fps)
+        server_dropped = 0
         async with contextlib.aclosing(runtime.frames()) as frames:
             async for item in frames:
                 self._pts = item.pts
+                if runtime.dropped > server_dropped:  # the pump fell behind the runtime
+                    self.state.metrics.frames_dropped.labels("server").inc(
+                        runtime.dropped - server_dropped)
+                    server_dropped = runtime.dropped
                 if isinstance(item, VideoFrame):
                     if self.session.sidecar:
                         self._control(sidecar_message(item.pts, item.utterance_id, item.viseme,
@@ -368,7 +390,8 @@ class Connection:
                     else:
                         self.queue.put(Outbound(pack_video(item.pts, item.utterance_id,
                                                            item.rgba, repeated=item.repeated),
-                                                item.pts, item.utterance_id, video=True))
+                                                item.pts, item.utterance_id, video=True,
+                                                frame=True))
                 elif isinstance(item, AudioChunk):
                     self.queue.put(Outbound(pack_audio(item.pts, item.utterance_id, item.pcm,
                                                        item.sample_rate_hz),
@@ -390,7 +413,7 @@ class Connection:
         fmt = VIDEO_FORMATS[self.encoder.format]
         self.queue.put(Outbound(pack_chunk(fmt, item.pts, item.utterance_id, data,
                                            self.encoder.size, repeated=item.repeated),
-                                item.pts))
+                                item.pts, frame=True))
 
     def _event(self, event: Event) -> None:
         if event.kind == "started":
@@ -420,7 +443,7 @@ class Connection:
                                   f"{timeout:g} s") from None
             except (WebSocketDisconnect, OSError, RuntimeError):
                 raise ClientGone(1006) from None
-            if item.video:
+            if item.frame:
                 self.frames_sent += 1
                 self.state.metrics.frames_sent.inc()
 
@@ -434,8 +457,19 @@ class Connection:
             if self._close is not None:
                 raise self._close[0]
             self._control({"type": "stats", "pts": self._pts, "frames_sent": self.frames_sent,
-                           "frames_dropped": self.frames_dropped, "repeated": runtime.repeated,
+                           "frames_dropped": self.frames_dropped, "dropped": self.dropped,
+                           "repeated": runtime.repeated,
                            "queue_depth": len(self.queue)})
+
+
+def _request_id(text: str) -> str | None:
+    """The ``request_id`` of a message that failed to parse, where it has a usable one."""
+    with contextlib.suppress(ValueError, RecursionError):
+        value = json.loads(text)
+        rid = value.get("request_id") if isinstance(value, dict) else None
+        if isinstance(rid, str) and len(rid) <= 64:  # the protocol's RequestId
+            return rid
+    return None
 
 
 def _outcome(close: StreamClose) -> str:

@@ -10,10 +10,12 @@ engine renders it on the process's two compute workers (never on the event loop;
 flight, ``PIPELINE_DEPTH``; each frame's deadline is its slot, and the ``FrameScheduler`` serves
 the earliest deadline of all sessions first), and the frame is released at its slot on a 25 fps
 clock driven by pts: never early. Idle frames whose image the style's idle loop already holds
-are not rendered at all. When rendering runs late the slots already past repeat the last image
-(``VideoFrame.repeated``) while the animation and the audio move on, so the stream never drifts
-behind the clock. ``realtime=False`` drops the clock: frames
-come as fast as they render and the reader is waited for.
+are not rendered at all. Every slot is released on its clock, never early and never in a burst:
+a render not back by its slot repeats the last image there (``VideoFrame.repeated``) while the
+animation and the audio move on, and its image is shown when it comes (the next repeat's), so
+a slow machine shows fewer fresh images, never a stream behind the clock. Only after the event
+loop itself stalls do the slots it missed go out at once. ``realtime=False`` drops the clock:
+frames come as fast as they render and the reader is waited for.
 """
 
 from __future__ import annotations
@@ -250,7 +252,9 @@ class AvatarSession(OpenUtterances):
             self._task = asyncio.get_running_loop().create_task(self._run())
 
     async def _run(self) -> None:
-        """The frame loop: keep ``PIPELINE_DEPTH`` batches in flight, release each at its slot."""
+        """The frame loop: keep ``PIPELINE_DEPTH`` renders in flight, release each slot on its
+        clock: a render not back by its slot repeats the last image there, and its image, when
+        it comes, is the next repeat's."""
         assert self._queue is not None
         loop = asyncio.get_running_loop()
         engine, period = self.engine, 1.0 / self.fps
@@ -259,18 +263,29 @@ class AvatarSession(OpenUtterances):
         # per batch: the render's future, its images (idle loop frames, read-only, not copied)
         # or None (repeat)
         pending: deque[tuple[list[TrackFrame], asyncio.Future | list | None]] = deque()
+        late: deque[asyncio.Future] = deque()  # renders whose slots all passed, still running
         last: np.ndarray | None = None
+
+        arrived: np.ndarray | None = None  # a late render's image, not shown yet
+
+        def collect() -> None:
+            nonlocal arrived
+            while late and late[0].done():
+                arrived = late.popleft().result()[-1]  # a failed render raises here
+
         try:
             while not self._closed:
+                collect()
                 # an idle loop's frames need no render: keep only one of them ahead, so speech
                 # said meanwhile starts a frame sooner (TTFF)
-                while len(pending) < (1 if pending and isinstance(pending[-1][1], list)
-                                      and self.realtime else PIPELINE_DEPTH):
+                while len(pending) + len(late) < (1 if pending and isinstance(pending[-1][1], list)
+                                                  and self.realtime else PIPELINE_DEPTH):
                     behind = int((loop.time() - start) / period) + 1 - self.track.cursor
-                    can_repeat = last is not None or any(f is not None for _, f in pending)
+                    can_repeat = last is not None or bool(late) or any(
+                        f is not None for _, f in pending)
                     if self.realtime and behind > 0 and can_repeat:
-                        # late: these slots are past; they repeat an image, the animation and
-                        # the audio move on, and the next frame rendered is one still ahead
+                        # the loop itself stalled: these slots are past; they repeat an image,
+                        # the animation and the audio move on
                         pending.append((await asyncio.to_thread(self.track.advance, behind),
                                         None))
                         continue
@@ -284,30 +299,51 @@ class AvatarSession(OpenUtterances):
                     params = np.stack([tf.params for tf in frames])
                     deadline = start + frames[0].index * period if self.realtime else None
                     pending.append((frames, asyncio.wrap_future(engine.submit(params, deadline))))
+                if not pending:  # every render in flight is late: this slot repeats
+                    pending.append((await asyncio.to_thread(self.track.advance, 1), None))
                 frames, source = pending.popleft()
                 cached = isinstance(source, list)
-                images = source if source is None or cached else await source
+                images = source if source is None or cached else None
                 for i, tf in enumerate(frames):
-                    if self.realtime:
-                        delay = start + tf.index * period - loop.time()
-                        if delay > 0:
-                            await asyncio.sleep(delay)
+                    slot = start + tf.index * period
+                    if isinstance(source, asyncio.Future):
+                        if not source.done():
+                            paced = self.realtime and (last is not None or bool(late))
+                            # wait for the render until its slot, no longer (the first: fully)
+                            await asyncio.wait({source}, timeout=max(0.0, slot - loop.time())
+                                               if paced else None)
+                        if source.done():
+                            images = source.result()
+                            for old in late:  # older renders: this image is newer
+                                old.cancel()
+                            late.clear()
+                            arrived = None
+                    if self.realtime:  # on its slot; past slots (a stall) one loop turn apart,
+                        # so the reader takes each rather than the queue dropping them
+                        await asyncio.sleep(max(0.0, slot - loop.time()))
                     if images is None:
-                        assert last is not None
-                        self.repeated += 1
-                        self._emit(tf, last, repeated=True)
+                        collect()
+                        if arrived is not None:  # a late render came back: shown now
+                            last, arrived = arrived, None
+                            self._emit(tf, last)
+                        else:
+                            assert last is not None
+                            self.repeated += 1
+                            self._emit(tf, last, repeated=True)
                     else:
                         last = images[i]
                         self._emit(tf, last, cached=cached)
                     if not self.realtime:  # wait for the reader rather than drop
                         await self._queue.wait_for_room()
+                if isinstance(source, asyncio.Future) and not source.done():
+                    late.append(source)  # its slots passed; its image is the next repeat's
         except asyncio.CancelledError:
             raise
         except Exception as exc:  # surfaced to the reader by frames()
             self.error = exc
         finally:
-            for _, source in pending:  # frames no one will show: not rendered, not reported
-                if isinstance(source, asyncio.Future):
+            for source in [s for _, s in pending] + list(late):
+                if isinstance(source, asyncio.Future):  # frames no one will show: not rendered
                     source.cancel()
             self._queue.close()
 

@@ -14,7 +14,7 @@ AvatarId = Annotated[str, Path(max_length=64)]
 
 @router.get("", summary="The avatars and their style presets", responses=errors(*AUTH))
 async def list_avatars(state: State, _: Key) -> dict[str, Any]:
-    return {"avatars": [a.summary(brief=True) for a in state.avatars.loaded.values()],
+    return {"avatars": [a.summary() for a in state.avatars.loaded.values()],
             "default": state.avatars.default_id}
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import threading
 
 import numpy as np
@@ -25,11 +26,13 @@ def test_say_to_webm_has_the_frames_and_the_matte(server, tmp_path, capsys):
     assert main(["--url", server.url, "say", "Hello there, friend.", "--style", "happy",
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    written, expected = (int(w) for w in (printed.split(": ")[1].split()[0],
-                                          printed.rsplit("expected ", 1)[1]))
-    assert abs(written - expected) <= 1
+    m = re.search(r": (\d+) of (\d+) slots .*: (\d+) fresh, (\d+) repeated .*, (\d+) missing",
+                  printed)
+    assert m is not None, printed
+    slots, expected, fresh, repeated, missing = (int(g) for g in m.groups())
+    assert abs(slots - expected) <= 1 and fresh + repeated + missing == slots
     clip = read_video(out)
-    assert len(clip.frames) == written and clip.frames.shape[-1] == 4
+    assert len(clip.frames) == slots - missing and clip.frames.shape[-1] == 4
     alpha = clip.frames[..., 3]
     assert alpha[:, 0, 0].max() < 40 and alpha[:, 64, 64].min() > 200
 
@@ -119,3 +122,17 @@ def test_reconnect_after_a_server_restart(bundles):
         first.__exit__()
         for s in second:
             s.__exit__()
+
+
+def test_recorder_counts_repeated_and_missing_slots(tmp_path):
+    from clients.python.avatar_client.recorder import Recorder
+    from clients.python.avatar_client.wire import RGBA, VIDEO, Packet
+
+    rec = Recorder(tmp_path / "frames", 25)
+    for pts, repeated in ((10, False), (11, True), (14, False), (15, True)):
+        rec.add(Packet(VIDEO, RGBA, repeated, pts, "u", 4, 4, 0, bytes(64)))
+    rec.close()
+    assert (rec.frames, rec.repeated, rec.missing) == (4, 2, 2)
+    # a slot that never came leaves its number out
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
+        "frame_000000.png", "frame_000001.png", "frame_000004.png", "frame_000005.png"]

@@ -93,6 +93,8 @@ def test_avatars(client):
     (tiny,) = listing["avatars"]
     assert tiny["width"] == tiny["height"] == 128 and tiny["fps"] == 25
     detail = client.get("/v1/avatars/tiny").json()
+    assert tiny == detail  # the list holds every field docs/server.md names
+    assert {"dims", "styles", "style_map", "formats", "tier", "default_style"} <= set(tiny)
     assert {s["name"] for s in detail["styles"]} == {"happy", "neutral", "sad"}
     assert all(len(s["point"]) == 2 for s in detail["styles"])
     assert detail["dims"]["style"] == 128

@@ -193,7 +193,7 @@ def test_interrupt_stops_the_utterance(server):
 def test_slow_consumer_is_dropped_or_closed_and_others_keep_going(server):
     async def go():
         async with session(server) as c:
-            dropped = server.metric("frames_dropped_total")
+            dropped = server.metric("frames_dropped_total", where="connection")
             slow_info, fast_info = await open_session(c), await open_session(c)
             slow = await connect(slow_info, max_queue=1)
             async with connect(fast_info) as fast:
@@ -207,7 +207,8 @@ def test_slow_consumer_is_dropped_or_closed_and_others_keep_going(server):
                     counts += isinstance(m, bytes)
                 assert counts >= 100  # 25 fps for 5 s, minus start-up
                 code, texts = await close_code(slow)
-                assert code == 1013 or server.metric("frames_dropped_total") > dropped
+                assert code == 1013 or server.metric("frames_dropped_total",
+                                                     where="connection") > dropped
                 if code == 1013:
                     assert texts[-1]["type"] == "error" and texts[-1]["code"] == "slow_consumer"
                 m = await fast.recv()  # still streaming
@@ -432,9 +433,11 @@ def test_an_encoded_stream_is_one_file_with_the_matte(server, fmt, tmp_path):
     from avatar_runtime.encode import unpack_packed
     from avatar_runtime.media import read_video
 
+    sent = server.metric("frames_sent_total")
     ready, said, _, frames = run(say_once(server, "Hello there.", format=fmt))
     assert ready["video_format"] == fmt
     video = [(h, p) for h, p in frames if h["kind"] == 1]
+    assert server.metric("frames_sent_total") >= sent + len(video)  # encoded frames count
     assert {h["format"] for h, _ in video} == {{"webm-vp8": 2, "webm-vp9": 3}.get(fmt, 4)}
     assert {(h["width"], h["height"]) for h, _ in video} == {(128, 128)}
     assert sum(h["utterance_id"] == said["utterance_id"] for h, _ in video) in \
@@ -451,3 +454,25 @@ def test_an_encoded_stream_is_one_file_with_the_matte(server, fmt, tmp_path):
     assert len(frames) >= len(video) - 2  # the muxer runs one frame behind
     alpha = frames[..., 3]
     assert alpha[:, 0, 0].max() < 40 and alpha[:, 64, 64].min() > 200
+
+
+def test_an_error_reply_echoes_the_request_id_of_the_message_that_failed(server):
+    async def go():
+        async with session(server) as c:
+            info = await open_session(c)
+            async with connect(info) as ws:
+                for rid, message in (
+                        ("s1", {"type": "say", "text": "hi", "style": "no-such-preset"}),
+                        ("s2", {"type": "say", "text": 5}),
+                        ("t1", {"type": "set_style", "style": "no-such-preset"}),
+                        ("t2", {"type": "set_style", "style": {"point": [1e9]}}),
+                        ("e1", {"type": "end", "utterance_id": "nope"})):
+                    await ws.send(json.dumps({**message, "request_id": rid}))
+                    texts, _ = await read_until(ws, "error")
+                    assert texts[-1]["request_id"] == rid, texts[-1]
+                await ws.send(json.dumps({"type": "set_style", "style": "nope"}))
+                texts, _ = await read_until(ws, "error")
+                assert "request_id" not in texts[-1]  # none given, none made up
+            await wait_free(server)
+
+    run(go())

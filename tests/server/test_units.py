@@ -121,6 +121,21 @@ def test_rate_window_and_token_bucket_reset_with_time():
     window.hit("other")
     clock.t += 61
     window.hit("k")
+
+
+def test_retry_after_is_rounded_up_so_waiting_that_long_is_enough():
+    from server.errors import api_error_response
+
+    clock = Clock()
+    window = RateWindow(limit=1, window_s=60, clock=clock)
+    window.hit("k")
+    clock.t += 0.6
+    with pytest.raises(RateLimited) as info:
+        window.hit("k")
+    seconds = int(api_error_response(info.value).headers["Retry-After"])
+    assert seconds == 60  # 59.4 s left: 59 would be refused again
+    clock.t += seconds
+    window.hit("k")
     bucket = TokenBucket(rate=20, burst=40, clock=clock)
     assert sum(bucket.take() for _ in range(1000)) == 40
     clock.t += 1.0
@@ -197,7 +212,7 @@ def test_out_queue_drops_the_oldest_video_never_audio_or_control():
     assert q.dropped == 4  # one more for the u2 frame's room; the interrupt drop is not counted
     items = asyncio.run(_drain(q))
     assert [(i.pts, i.utterance_id) for i in items] == [(0, None), (5, "u2")]
-    assert metrics.registry.get_sample_value("frames_dropped_total") == 4
+    assert metrics.registry.get_sample_value("frames_dropped_total", {"where": "connection"}) == 4
     assert metrics.registry.get_sample_value("send_queue_depth") == 0
 
 

@@ -144,6 +144,38 @@ def test_late_pipeline_repeats_frames_instead_of_drifting(bundle) -> None:
     assert seconds < 1.5 * duration
 
 
+def test_a_render_slower_than_its_slot_never_bursts_the_slots_it_missed(bundle) -> None:
+    """Each slot leaves on its clock: a render 7 periods long makes repeats at their slots, not
+    a burst behind the next rendered frame, and its image still shows once it comes back."""
+    from avatar_runtime.session import Engine
+
+    class Slower(Engine):
+        def refine(self, raster):
+            time.sleep(0.28)
+            return super().refine(raster)
+
+    async def run(engine):
+        async with AvatarSession(engine, realtime=True, seed=3) as s:
+            uid = await s.say({"text": TEXT, "tts": False})
+            late, video = [], []
+            async for item in s.frames():
+                if isinstance(item, VideoFrame):
+                    late.append(asyncio.get_running_loop().time()
+                                - (s.clock_start + item.pts / 25))
+                    video.append(item)
+                if isinstance(item, Event) and item.utterance_id == uid \
+                        and item.kind == "ended":
+                    return video, late
+
+    with Slower(bundle, "cpu") as slow:
+        video, late = asyncio.run(run(slow))
+    assert [f.pts for f in video] == list(range(video[0].pts, video[0].pts + len(video)))
+    fresh = [f for f in video[1:] if not f.repeated]
+    assert 3 <= len(fresh) < len(video) / 3  # about one fresh image per render
+    # the old loop released a late render and the slots behind it at once, 0.28 s late; the
+    # first second is the first render's own wait (the clock starts with the reader)
+    assert max(late[25:]) < 0.1
+
 def test_bad_input_is_refused_and_the_session_goes_on(engine) -> None:
     async def run():
         async with AvatarSession(engine, realtime=False, seed=0) as s:

@@ -64,6 +64,7 @@ async def _say(client: AvatarClient, args: argparse.Namespace) -> int:
         except OSError as err:
             raise ClientError(0, "usage", f"cannot read {args.audio}: {err}") from None
     session = await client.session(**_options(args))
+    stats: dict = {}
     try:
         while True:
             recorder = Recorder(target, session.ready["fps"], audio=args.tts or audio is not None)
@@ -78,6 +79,8 @@ async def _say(client: AvatarClient, args: argparse.Namespace) -> int:
                 async for item in session.utterance(uid):
                     if isinstance(item, Packet) and item.utterance_id == uid:
                         recorder.add(item)
+                    elif isinstance(item, dict) and item.get("type") == "stats":
+                        stats = item
                 recorder.close()
                 break
             except StreamClosed as exc:
@@ -87,9 +90,22 @@ async def _say(client: AvatarClient, args: argparse.Namespace) -> int:
                 await session.reconnect()
     finally:
         await session.close()
-    print(f"wrote {target}: {recorder.frames} frames ({recorder.frames / session.ready['fps']:.2f}"
-          f" s), expected {said['frames']}")
+    print(f"wrote {target}: {_account(recorder, said['frames'], session.ready['fps'], stats)}")
     return 0
+
+
+def _account(recorder: Recorder, expected: int, fps: int, stats: dict) -> str:
+    """Where every slot of the utterance went: fresh, repeated (rendering ran late), missing
+    (dropped: by the server's pipeline or for this connection, as its last ``stats`` said)."""
+    slots = recorder.frames + recorder.missing
+    line = (f"{slots} of {expected} slots ({slots / fps:.2f} s): "
+            f"{recorder.frames - recorder.repeated} fresh, {recorder.repeated} repeated "
+            f"(rendering ran late), {recorder.missing} missing")
+    where = stats.get("dropped")
+    if recorder.missing and where:
+        line += (f" (session so far: {where.get('server', 0)} dropped by the server, "
+                 f"{where.get('connection', 0)} for this connection)")
+    return line
 
 
 class Meter:

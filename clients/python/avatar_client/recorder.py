@@ -33,6 +33,13 @@ class Recorder:
         if not self.png and self.path.suffix != ".webm":
             raise ValueError(f"{self.path}: record to a .webm file or a directory")
         self.frames = 0
+        """Video frames recorded."""
+        self.repeated = 0
+        """Of them, slots that repeat the previous image (the server's rendering ran late)."""
+        self.missing = 0
+        """Slots that never came (pts gaps): frames dropped on the way (the ``stats`` message
+        says where)."""
+        self._next_pts: int | None = None
         self.audio_samples = 0
         self._first_pts: int | None = None
         self._out = self._video = self._audio = self._resample = self._png = self._wav = None
@@ -74,14 +81,21 @@ class Recorder:
             self._audio.layout = "mono"
 
     def _frame(self, packet: Packet) -> None:
+        """One frame at its slot: a slot that never came leaves a gap (the previous frame
+        holds on in the WebM; no PNG of that number)."""
+        if self._next_pts is not None:
+            self.missing += max(0, packet.pts - self._next_pts)
+        self._next_pts = packet.pts + 1
+        self.repeated += packet.repeated
+        slot = packet.pts - self._first_pts
         frame = av.VideoFrame.from_bytes(packet.payload, packet.width, packet.height,
                                          format="rgba")
         if self.png:
-            with open(self.path / f"frame_{self.frames:06d}.png", "wb") as f:
+            with open(self.path / f"frame_{slot:06d}.png", "wb") as f:
                 for p in self._png.encode(frame):
                     f.write(bytes(p))
         else:
-            frame.pts, frame.time_base = self.frames, Fraction(1, self.fps)
+            frame.pts, frame.time_base = slot, Fraction(1, self.fps)
             self._out.mux(self._video.encode(frame))
         self.frames += 1
 
