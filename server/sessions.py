@@ -27,6 +27,7 @@ from server.protocol import CloseCode, StreamClose
 from server.settings import Settings
 
 if TYPE_CHECKING:
+    from server.faults import SlowEncodes
     from server.stream import Connection
 
 log = logging.getLogger("server")
@@ -46,6 +47,8 @@ class ServerSession:
         self.tts, self.sidecar, self.video_format = tts, sidecar, video_format
         self.connect_by = connect_by
         self.connection: Connection | None = None
+        self.slow_encodes: SlowEncodes | None = None
+        """The ``slow_encoder`` fault hook, when armed (``server.faults``)."""
         self.last_activity = time.monotonic()
         self.freed = False
         self.started = time.monotonic()

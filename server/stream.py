@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from avatar_runtime.encode import LiveStreamEncoder
@@ -409,11 +410,18 @@ class Connection:
         a client too slow for them falls behind and meets the lag limit (1013)."""
         assert self.encoder is not None
         data = await asyncio.get_running_loop().run_in_executor(
-            self._encode_pool, self.encoder.encode, item.rgba)
+            self._encode_pool, self._encode, item.rgba)
         fmt = VIDEO_FORMATS[self.encoder.format]
         self.queue.put(Outbound(pack_chunk(fmt, item.pts, item.utterance_id, data,
                                            self.encoder.size, repeated=item.repeated),
                                 item.pts, frame=True))
+
+    def _encode(self, rgba: np.ndarray) -> bytes:
+        """One encode, on the connection's encode thread."""
+        assert self.encoder is not None
+        if self.session.slow_encodes is not None:  # the slow_encoder fault hook
+            self.session.slow_encodes.wait()
+        return self.encoder.encode(rgba)
 
     def _event(self, event: Event) -> None:
         if event.kind == "started":

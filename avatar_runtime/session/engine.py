@@ -228,11 +228,18 @@ class Engine:
         """
         return self.refine(self.prepare(params))
 
-    def submit(self, params: np.ndarray, deadline: float | None = None) -> Future[np.ndarray]:
+    def submit(self, params: np.ndarray, deadline: float | None = None, *,
+               fault: BaseException | None = None) -> Future[np.ndarray]:
         """``render(params)`` on the scheduler by ``deadline`` (``time.monotonic`` seconds;
-        None: now); returns its future."""
+        None: now); returns its future. ``fault`` (a debug hook): the refine stage raises it in
+        the render worker instead, as a failing model would, for this job only."""
         assert self.scheduler is not None
         when = time.monotonic() if deadline is None else deadline
+        if fault is not None:
+            def failing(raster: np.ndarray) -> np.ndarray:
+                raise fault
+
+            return self.scheduler.submit(params, (self.prepare, failing), when, key=object())
         return self.scheduler.submit(params, (self.prepare, self.refine), when, key=self)
 
     def prepare(self, params: np.ndarray) -> np.ndarray:

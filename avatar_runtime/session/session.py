@@ -124,6 +124,9 @@ class AvatarSession(OpenUtterances):
         self._tasks: set[asyncio.Task] = set()
         self.fed = asyncio.Event()
         """Set when an open utterance gets a part or ends (the producer's wake-up)."""
+        self.fault: BaseException | None = None
+        """A debug hook (the server's ``AVATAR_FAULTS``): the next render of this session raises
+        it in the render worker; the session's reader then gets it from ``frames()``."""
         self.clock_start: float | None = None
         """The event-loop time of pts 0: frame pts is released at ``clock_start + pts / fps``."""
 
@@ -147,9 +150,16 @@ class AvatarSession(OpenUtterances):
         Raises:
             ParameterError / TextError / TimingError: a bad utterance (nothing is queued).
             TTSError: speech synthesis failed.
+            AvatarError: the session closed before the utterance was resolved.
         """
         uid, rest = await self.begin(utterance)
-        await rest
+        try:
+            await rest
+        except asyncio.CancelledError:
+            if self._closed:  # the session ended under it (closed, or its pipeline failed)
+                raise AvatarError("this session closed before the utterance was resolved"
+                                  + ("" if self.error is None else f": {self.error}")) from None
+            raise
         return uid
 
     async def begin(self, utterance: Utterance | str | dict) -> tuple[str, asyncio.Future]:
@@ -298,7 +308,9 @@ class AvatarSession(OpenUtterances):
                         continue
                     params = np.stack([tf.params for tf in frames])
                     deadline = start + frames[0].index * period if self.realtime else None
-                    pending.append((frames, asyncio.wrap_future(engine.submit(params, deadline))))
+                    fault, self.fault = self.fault, None
+                    pending.append((frames, asyncio.wrap_future(
+                        engine.submit(params, deadline, fault=fault))))
                 if not pending:  # every render in flight is late: this slot repeats
                     pending.append((await asyncio.to_thread(self.track.advance, 1), None))
                 frames, source = pending.popleft()
