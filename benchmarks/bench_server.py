@@ -28,9 +28,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -38,6 +35,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import websockets
+from loadgen import free_port, start_server
 from machine import machine_line
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,34 +137,6 @@ async def run_n(url: str, n: int, rounds: int) -> dict:
     return {"n": n, "ttff_p50": pct(ttff, 50), "ttff_p95": pct(ttff, 95),
             "gap_p99": pct(gaps, 99), "late_pct": 100 * late / max(frames, 1),
             "dropped": sum(r["dropped"] for r in results), "realtime": f"{held}/{n}"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server(bundles: Path, port: int, max_sessions: int,
-                 extra: dict[str, str] | None = None) -> subprocess.Popen:
-    env = os.environ | (extra or {}) | {"AVATAR_BUNDLES": str(bundles), "AVATAR_PORT": str(port),
-                        "AVATAR_MAX_SESSIONS": str(max_sessions),
-                        "AVATAR_MAX_SESSIONS_PER_KEY": str(max_sessions),
-                        "AVATAR_SESSIONS_PER_MINUTE_PER_KEY": "1000"}
-    proc = subprocess.Popen([sys.executable, "-m", "server"], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/readyz").status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None:
-            raise SystemExit(f"the server exited: {proc.stderr.read().decode()[-2000:]}")
-        time.sleep(0.2)
-    proc.kill()
-    raise SystemExit("the server did not get ready in 120 s")
 
 
 def main() -> int:
