@@ -12,7 +12,8 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install system-packages test test-packages lint serve bench-server head render-head bench-raster face bench-face animation \
+.PHONY: install system-packages test test-packages lint audit soak fuzz-long ramp \
+	schemathesis-long serve bench-server head render-head bench-raster face bench-face animation \
 	bench-animation renderer bench-renderer avatar bench clean
 
 install: system-packages $(STAMP)
@@ -45,6 +46,28 @@ bench-server: install
 
 lint: install
 	$(BIN)/ruff check .
+
+# Known vulnerabilities in the pinned runtime set (pip-audit) and high-severity code findings
+# (bandit); docs/reliability.md has the figures and any dated ignore.
+audit: install
+	@$(BIN)/pip install -q "pip-audit>=2.7" "bandit>=1.7"
+	@mkdir -p runs
+	$(BIN)/python scripts/runtime_requirements.py pyproject.toml --pinned > runs/runtime-pinned.txt
+	$(BIN)/pip-audit --strict --requirement runs/runtime-pinned.txt --no-deps --disable-pip \
+		$(foreach id,$(AUDIT_IGNORE),--ignore-vuln $(id))
+	$(BIN)/bandit -q -r avatar_runtime server clients -lll
+
+# The long tier of docs/reliability.md (by hand, on a quiet machine; figures in that page).
+soak: install
+	$(BIN)/python benchmarks/soak.py --minutes 30 --users 8 --live 2 \
+		--json runs/soak/soak.json --plot docs/reliability/soak.png
+fuzz-long: install
+	$(BIN)/python benchmarks/fuzz_long.py --minutes 10 --json runs/fuzz-long.json
+ramp: install
+	$(BIN)/python benchmarks/capacity_ramp.py --max 6 --step 15 --json runs/ramp.json
+schemathesis-long: install
+	AVATAR_FUZZ_EXAMPLES=500 $(BIN)/python -m pytest tests/server/test_fuzz.py -s -p no:randomly \
+		--timeout 3600
 
 # Rebuild the procedural head files and the pictures of it in docs/.
 render-head: install

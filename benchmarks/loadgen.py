@@ -99,6 +99,8 @@ class Record:
     gaps_ms: list[float] = field(default_factory=list)
     gap_at_s: list[float] = field(default_factory=list)
     """When each gap ended (``time.monotonic``)."""
+    slots: list[tuple[float, int]] = field(default_factory=list)
+    """(when, 1 if fresh) of every frame of an utterance, with ``Fleet.trace`` (the ramp)."""
     failures: list[str] = field(default_factory=list)
     injected: str | None = None
     close_code: int | None = None
@@ -131,6 +133,9 @@ class Fleet:
     pcm: tuple[bytes, int] | None = None
     tickets: list[str] = field(default_factory=list)
     """Every stream ticket the server issued (the soak greps its log for them)."""
+    join_every_s: float = 0.2
+    """Users join this far apart (5 a second, LiveKit's default; the ramp: 10 s)."""
+    trace: bool = False
 
     async def run(self) -> list[Record]:
         if self.live_users and self.pcm is None:
@@ -140,7 +145,7 @@ class Fleet:
             users = []
             for i in range(self.users):
                 users.append(asyncio.create_task(self._user(http, i, deadline)))
-                await asyncio.sleep(0.2)  # joins ramp at 5 a second
+                await asyncio.sleep(self.join_every_s)
             await asyncio.gather(*users)
         return self.records
 
@@ -246,6 +251,8 @@ class Fleet:
                     if m[5] != 1 or uid is None or m[12:24].rstrip(b"\0").decode() != uid:
                         continue
                     pts, now = int.from_bytes(m[8:12], "little"), time.perf_counter()
+                    if self.trace:
+                        rec.slots.append((time.monotonic(), 1 - (m[7] & 1)))
                     if next_pts is not None:
                         rec.missing += max(0, pts - next_pts)
                         rec.gaps_ms.append((now - last) * 1e3)

@@ -18,7 +18,8 @@ Each fault is armed by ``POST /debug/faults`` and, where it names one, hits one 
 ==================  ==========================================================================
 
 One-shot faults restore what they replaced when they fire, so an armed fault never outlives
-its first victim.
+its first victim. A listening session shows its style's idle loop, which is not rendered: a
+render fault fires when the session next speaks.
 """
 
 from __future__ import annotations

@@ -56,7 +56,6 @@ class Feed:
                  lead: bool) -> None:
         self.session, self.uid, self.z, self.rate_hz = session, uid, z_style, rate_hz
         self.clip: GrowingClip | None = None
-        self.parts: list[np.ndarray] = []
         self.lock = asyncio.Lock()
         self._lead = frame_count(LEAD_S, session.fps) if lead else 0
         self.text: list[str] = []
@@ -90,7 +89,6 @@ class Feed:
             self.session._opened(self.uid)
         else:
             self.clip.append(visemes, pcm)
-        self.parts.append(np.asarray(visemes, np.int64))
         self.session.fed.set()
 
     def finish(self) -> Timeline:
@@ -104,7 +102,8 @@ class Feed:
         if self.clip is not None:
             self.session.underruns += self.clip.underruns
         self.session.fed.set()
-        visemes = np.concatenate(self.parts) if self.parts else np.zeros(0, np.int64)
+        # what plays: the parts and the silence of any underrun between them (input late)
+        visemes = self.clip.written() if self.clip is not None else np.zeros(0, np.int64)
         return Timeline(visemes, self._lead, self.session.fps, None, " ".join(self.text),
                         self.alignment)
 

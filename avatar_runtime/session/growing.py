@@ -112,6 +112,11 @@ class GrowingClip:
             self._fed = time.monotonic()
         return start
 
+    def written(self) -> np.ndarray:
+        """The visemes of every frame so far, the silence of underruns included: what plays."""
+        with self._lock:
+            return self.visemes[:self.write].copy()
+
     def finish(self) -> None:
         """No more parts: the clip ends after the last one."""
         with self._lock:

@@ -110,3 +110,22 @@ def test_the_image_steps_install_and_serve_here(tmp_path):
                          timeout=900)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert '"status":"ready"' in out.stdout and "ok: the image's steps" in out.stdout
+
+
+def test_the_build_context_is_what_the_dockerfiles_copy():
+    """.dockerignore ignores everything but an allowlist: every COPY source is on it, and the
+    checkout's bulk (.git, .venv, runs/, training) is not."""
+    lines = [ln.strip() for ln in (ROOT / ".dockerignore").read_text().splitlines()
+             if ln.strip() and not ln.startswith("#")]
+    assert lines[0] == "*"
+    allowed = [ln[1:].rstrip("/") for ln in lines if ln.startswith("!")]
+    sources = set()
+    for dockerfile in IMAGES:
+        for ln in dockerfile.read_text().splitlines():
+            if ln.startswith("COPY ") and "--from=" not in ln:
+                sources.update(ln.split()[1:-1])
+    assert sources
+    for src in sources:
+        assert any(src == a or src.startswith(a + "/") for a in allowed), src
+    for bulk in (".git", ".venv", "runs", "training", "tests", "avatars"):
+        assert bulk not in allowed

@@ -14,6 +14,7 @@ schema-valid bodies get a deliberate 422.
 from __future__ import annotations
 
 import collections
+import os
 
 import httpx
 import pytest
@@ -25,7 +26,9 @@ from schemathesis.generation import GenerationMode
 
 from tests.server.conftest import live_server
 
-EXAMPLES = 60
+EXAMPLES = int(os.environ.get("AVATAR_FUZZ_EXAMPLES", "60"))
+"""Examples per operation and mode: 60 in make test (over 1000 cases); the long tier
+(docs/reliability.md) sets AVATAR_FUZZ_EXAMPLES=500 for over 10 000."""
 KEY = "fuzz-key-0123456789"
 AUTH = {"Authorization": f"Bearer {KEY}"}
 SKIP = {("POST", "/admin/drain")}
@@ -51,7 +54,7 @@ def test_openapi_fuzz(bundles):
         assert tracebacks == []
     total = sum(v for k, v in counts.items() if k.startswith("cases"))
     assert not problems, "\n".join(problems[:20])
-    assert total >= 1000, counts
+    assert total >= (1000 if EXAMPLES <= 60 else 10_000), counts  # T1, or T2 (long)
     assert counts["status_5xx"] == 0
     print(dict(counts))
 

@@ -112,6 +112,25 @@ def test_streamed_text_starts_at_the_first_sentence(engine):
     assert len([f for f in video if f.utterance_id == uid]) == len(tl.visemes)
 
 
+def test_an_underrun_is_in_the_utterances_timeline(engine):
+    """Paced, with the second part late: the silence played meanwhile belongs to the utterance,
+    so its timeline (the frames ``complete`` reports) is what played."""
+    async def run():
+        async with AvatarSession(engine, realtime=True, seed=2) as s:
+            uid = await s.say({"text": "Hello there.", "more": True})
+            reader = asyncio.ensure_future(collect(s, [uid]))
+            await s.wait_started(uid, 10)
+            await asyncio.sleep(2.5)  # longer than the first sentence: it runs dry
+            await s.append(uid, " How are you?")
+            tl = await s.end(uid)
+            video, _, _ = await reader
+            return uid, video, tl, s.underruns
+
+    uid, video, tl, underruns = asyncio.run(run())
+    assert underruns > 0
+    assert len([f for f in video if f.utterance_id == uid]) == len(tl.visemes)
+
+
 def test_live_audio_plays_the_users_audio_in_sync(engine, speech):
     pcm16 = resample(speech.pcm, speech.sample_rate_hz, 16000)
 

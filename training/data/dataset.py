@@ -276,9 +276,13 @@ class CaptureDataset:
 
     @property
     def content_hash(self) -> str:
-        """sha256 of the manifest, which lists every file's sha256: the data hash a checkpoint
-        records, equal for byte-identical datasets."""
-        return sha256_file(self.root / MANIFEST)
+        """The data hash a checkpoint records: sha256 of the manifest (which lists every file's
+        sha256) without its ``producer``, as canonical JSON, so byte-identical data built at
+        two commits has one hash. (Before 2026-12-18 it hashed the manifest file whole,
+        producer commit included: a rebuild at any other commit had another hash.)"""
+        doc = {k: v for k, v in self.manifest.items() if k != "producer"}
+        canonical = json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(canonical).hexdigest()
 
     def verify(self) -> None:
         """Check every listed file's size and sha256."""
