@@ -47,15 +47,11 @@ bench-server: install
 lint: install
 	$(BIN)/ruff check .
 
-# Known vulnerabilities in the pinned runtime set (pip-audit) and high-severity code findings
-# (bandit); docs/reliability.md has the figures and any dated ignore.
+# Known vulnerabilities in the pinned runtime set (pip-audit) and medium/high code findings
+# (bandit): scripts/audit.py; it exits 2 where no vulnerability service is reachable.
 audit: install
 	@$(BIN)/pip install -q "pip-audit>=2.7" "bandit>=1.7"
-	@mkdir -p runs
-	$(BIN)/python scripts/runtime_requirements.py pyproject.toml --pinned > runs/runtime-pinned.txt
-	$(BIN)/pip-audit --strict --requirement runs/runtime-pinned.txt --no-deps --disable-pip \
-		$(foreach id,$(AUDIT_IGNORE),--ignore-vuln $(id))
-	$(BIN)/bandit -q -r avatar_runtime server clients -lll
+	$(BIN)/python scripts/audit.py
 
 # The long tier of docs/reliability.md (by hand, on a quiet machine; figures in that page).
 soak: install

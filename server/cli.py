@@ -52,6 +52,7 @@ def _drain(args: argparse.Namespace) -> int:
     import json
     import os
     import time
+    import urllib.parse
     import urllib.request
 
     from avatar_runtime.errors import AvatarError
@@ -61,14 +62,17 @@ def _drain(args: argparse.Namespace) -> int:
     timeout = args.timeout
     if timeout is None:
         timeout = float(os.environ.get("AVATAR_DRAIN_TIMEOUT_S") or 30.0) + 5.0
+    if urllib.parse.urlsplit(args.url).scheme not in ("http", "https"):
+        raise AvatarError(f"--url must be an http(s) URL, not {args.url!r}")  # for urlopen
     try:
         request = urllib.request.Request(f"{args.url}/admin/drain", method="POST",
                                          headers=headers)
-        with urllib.request.urlopen(request, timeout=5):
+        with urllib.request.urlopen(request, timeout=5):  # nosec B310
             pass
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            with urllib.request.urlopen(f"{args.url}/metrics", timeout=5) as r:
+            with urllib.request.urlopen(f"{args.url}/metrics",  # nosec B310
+                                        timeout=5) as r:
                 metrics = r.read().decode()
             held = next((float(line.split()[1]) for line in metrics.splitlines()
                          if line.startswith("active_sessions ")), 0.0)
