@@ -25,7 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,6 +110,9 @@ class Target:
     examples: int = 0
     findings: list[str] = field(default_factory=list)
     slowest_s: float = 0.0
+    inputs: list[object] = field(default_factory=list)
+    """The input of each finding (not shrunk: shrinking a slow input takes longer than the
+    run), so it can be replayed and made a regression test."""
 
 
 def _seed_audio() -> list[bytes]:
@@ -191,7 +194,8 @@ def fuzz(target: Target, seconds: float) -> Target:
     deadline = time.monotonic() + seconds
 
     @settings(max_examples=200, deadline=None, database=None, derandomize=False,
-              suppress_health_check=list(HealthCheck))
+              suppress_health_check=list(HealthCheck),
+              phases=[Phase.explicit, Phase.reuse, Phase.generate])
     @given(target.strategy)
     def one(value: object) -> None:
         target.examples += 1
@@ -200,9 +204,13 @@ def fuzz(target: Target, seconds: float) -> Target:
             target.call(value)
         except target.allowed:
             pass
+        except Exception:
+            target.inputs.append(value)
+            raise
         took = time.perf_counter() - t0
         target.slowest_s = max(target.slowest_s, took)
         if took > SLOW_S:
+            target.inputs.append(value)
             raise TimeoutError(f"{took:.2f} s on one input")
 
     while time.monotonic() < deadline and len(target.findings) < 5:
@@ -233,6 +241,12 @@ def main() -> int:
                "slowest_s": round(t.slowest_s, 3), "findings": t.findings}
         rows.append(row)
         print(json.dumps(row), flush=True)
+        if t.inputs and args.json is not None:  # replayable: one pickle-free file per input
+            keep = args.json.with_suffix("") / t.name.replace(" ", "-")
+            keep.mkdir(parents=True, exist_ok=True)
+            for i, value in enumerate(t.inputs[:5]):
+                data = value if isinstance(value, bytes) else repr(value).encode()
+                (keep / f"{i}.bin").write_bytes(data)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1))
     return 1 if any(r["findings"] for r in rows) else 0

@@ -45,6 +45,12 @@ class Audio:
         return len(self.pcm) / self.sample_rate_hz
 
 
+FILE_RATES_HZ = (4000, 384_000)
+"""Sample rates a file may have (telephony to hi-res). Outside them the file is refused before
+resampling: a damaged header's rate of 268 MHz took FFmpeg's resampler 3-15 s to set up for a
+300-byte upload (found by benchmarks/fuzz_long.py)."""
+
+
 def check_rate(rate_hz: object) -> int:
     """A declared sample rate, as int; ``AudioError`` outside 8-96 kHz."""
     if isinstance(rate_hz, bool) or not isinstance(rate_hz, int) \
@@ -66,8 +72,9 @@ def decode_audio(data: bytes, rate_hz: int, *, max_bytes: int = MAX_AUDIO_BYTES,
 
     Raises:
         AudioError: empty or over ``max_bytes``, not audio FFmpeg can read, no audio stream,
-            nothing decodable, or longer than ``max_s`` (checked while decoding, so an hour of
-            audio is refused after ``max_s`` of it, not after all of it).
+            a sample rate outside ``FILE_RATES_HZ``, nothing decodable, or longer than
+            ``max_s`` (checked while decoding, so an hour of audio is refused after ``max_s``
+            of it, not after all of it).
     """
     rate_hz = check_rate(rate_hz)
     if not data:
@@ -84,6 +91,9 @@ def decode_audio(data: bytes, rate_hz: int, *, max_bytes: int = MAX_AUDIO_BYTES,
             stream = container.streams.audio[0]
             resampler = av.AudioResampler(format="s16", layout="mono", rate=rate_hz)
             for frame in _frames(container, stream):
+                if not FILE_RATES_HZ[0] <= frame.sample_rate <= FILE_RATES_HZ[1]:
+                    raise AudioError(f"the audio's sample rate of {frame.sample_rate} Hz is "
+                                     f"outside {FILE_RATES_HZ[0]}-{FILE_RATES_HZ[1]} Hz")
                 for out in resampler.resample(frame):
                     chunks.append(out.to_ndarray().reshape(-1))
                     n += chunks[-1].size

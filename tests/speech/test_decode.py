@@ -132,3 +132,17 @@ def test_live_opus_packets_decode_like_the_pcm(speech):
         LiveAudio("pcm_s16le", 16000, 22050).push(b"\x01")
     with pytest.raises(AudioError, match="one of"):
         LiveAudio("mp3", 16000, 22050)
+
+
+@pytest.mark.parametrize("rate", [268_451_456, 1_073_757_824, 1, 3999])
+def test_a_file_rate_outside_the_range_is_refused_before_resampling(rate):
+    """The fuzz finding of 2026-12-18: a WAV whose rate field had one bit flipped (268 MHz) took
+    FFmpeg's resampler 3-15 s to set up; now it is refused at its first frame, at once."""
+    import struct
+
+    data = bytes(2 * 4000)
+    wav = (b"RIFF" + struct.pack("<I", 36 + len(data)) + b"WAVEfmt "
+           + struct.pack("<IHHIIHH", 16, 1, 1, rate, 2 * rate % 2**32, 2, 16)
+           + b"data" + struct.pack("<I", len(data)) + data)
+    with pytest.raises(AudioError, match="sample rate of"):  # before: "no samples", seconds on
+        decode_audio(wav, 16000)
