@@ -6,8 +6,10 @@ Builds the same preset and seed once per variant, each in its own process, and c
 file's sha256 (the manifest's ``files``) with the first build's:
 
 * ``again``: the same again (is one machine deterministic?);
-* ``numpy-sse``: numpy with its AVX2/FMA3/AVX-512 kernels disabled (``NPY_DISABLE_CPU_FEATURES``),
-  the code path of a CPU without them;
+* ``numpy-sse``: numpy with its AVX2/FMA3/AVX-512 kernels disabled (``NPY_DISABLE_CPU_FEATURES``
+  of its ``X86_V3`` group and above), the code path of a CPU without them;
+* ``openblas-sandybridge``: numpy's OpenBLAS with the kernels of a CPU without AVX2
+  (``OPENBLAS_CORETYPE``; a Xeon would pick SkylakeX's AVX-512 ones, this EPYC Haswell's);
 * ``llvmpipe-128``: llvmpipe with 128-bit vectors (``LP_NATIVE_VECTOR_WIDTH``) instead of the
   machine's widest;
 * ``one-thread``: every thread pool at 1 (``OMP_NUM_THREADS`` and friends).
@@ -27,10 +29,12 @@ from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-NUMPY_SIMD = "AVX2 FMA3 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
+NUMPY_SIMD = "X86_V3 X86_V4 AVX512_ICL AVX512_SPR"
+"""numpy 2.4's dispatch groups above its X86_V2 baseline (AVX2 and FMA3 are in X86_V3)."""
 VARIANTS = {
     "again": {},
     "numpy-sse": {"NPY_DISABLE_CPU_FEATURES": NUMPY_SIMD},
+    "openblas-sandybridge": {"OPENBLAS_CORETYPE": "Sandybridge"},
     "llvmpipe-128": {"LP_NATIVE_VECTOR_WIDTH": "128"},
     "one-thread": {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                    "LP_NUM_THREADS": "1"},
@@ -70,7 +74,12 @@ def main() -> int:
     report = {}
     for name in args.variants:
         d = args.out / name
-        got = build(args.config, d, VARIANTS[name])
+        try:
+            got = build(args.config, d, VARIANTS[name])
+        except subprocess.CalledProcessError as err:  # e.g. llvmpipe-128 aborts on the EPYC
+            report[name] = {"build_failed": str(err.returncode)}
+            print(f"{name}: the build failed ({err.returncode})", flush=True)
+            continue
         diff = sorted(rel for rel in base if got.get(rel) != base[rel])
         kinds = Counter(Path(rel).name.split("_")[0].split(".")[0] for rel in diff)
         shares = {rel: round(differing_bytes(base_dir / rel, d / rel), 6) for rel in diff[:8]}
