@@ -275,7 +275,6 @@ class AvatarSession(OpenUtterances):
         pending: deque[tuple[list[TrackFrame], asyncio.Future | list | None]] = deque()
         late: deque[asyncio.Future] = deque()  # renders whose slots all passed, still running
         last: np.ndarray | None = None
-
         arrived: np.ndarray | None = None  # a late render's image, not shown yet
 
         def collect() -> None:
