@@ -206,7 +206,7 @@ class Fleet:
                     m = await ws.recv()
             except TimeoutError:
                 return
-            if isinstance(m, str) and json.loads(m)["type"] == "error":
+            if isinstance(m, str) and _unexpected_error(json.loads(m)):
                 raise RuntimeError(f"error while idle: {m[:200]}")
 
     async def _utterance(self, ws, rec: Record, rng: np.random.Generator,  # noqa: ANN001
@@ -231,7 +231,7 @@ class Fleet:
                     if isinstance(m, str):
                         d = json.loads(m)
                         kind = d["type"]
-                        if kind == "error":
+                        if _unexpected_error(d):
                             raise RuntimeError(f"server error {d.get('code')}: "
                                                f"{d.get('message')}")
                         if kind == "queued" and (uid is None or d["utterance_id"] == uid):
@@ -268,7 +268,8 @@ class Fleet:
                         if sender is not None:  # no more audio, and no end, after it
                             sender.cancel()
                             sender = None
-                        await ws.send(json.dumps({"type": "interrupt", "utterance_id": uid}))
+                        await ws.send(json.dumps({"type": "interrupt", "utterance_id": uid,
+                                                  "request_id": INTERRUPT_ID}))
                         cut_at = None
         except TimeoutError:
             raise RuntimeError(f"utterance {uid} did not end within 60 s") from None
@@ -281,6 +282,16 @@ class Fleet:
         if action is None and expected is not None and abs(count - expected) > 1:
             rec.failures.append(f"utterance {uid}: {count} frames, expected {expected}")
         return (expected or count) / fps
+
+
+INTERRUPT_ID = "interrupt"
+"""The request id of the fleet's interrupts: one that races its utterance's end is answered
+``not_found``, as the protocol says, which is not a failure."""
+
+
+def _unexpected_error(message: dict) -> bool:
+    return message.get("type") == "error" and not (
+        message.get("code") == "not_found" and message.get("request_id") == INTERRUPT_ID)
 
 
 async def _send_live(ws, uid: str, pcm: bytes, rate: int) -> None:  # noqa: ANN001

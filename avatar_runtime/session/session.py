@@ -308,8 +308,9 @@ class AvatarSession(OpenUtterances):
                     params = np.stack([tf.params for tf in frames])
                     deadline = start + frames[0].index * period if self.realtime else None
                     fault, self.fault = self.fault, None
-                    pending.append((frames, asyncio.wrap_future(
-                        engine.submit(params, deadline, fault=fault))))
+                    job = engine.submit(params, deadline) if fault is None else \
+                        engine.submit(params, deadline, fault=fault)
+                    pending.append((frames, asyncio.wrap_future(job)))
                 if not pending:  # every render in flight is late: this slot repeats
                     pending.append((await asyncio.to_thread(self.track.advance, 1), None))
                 frames, source = pending.popleft()
