@@ -19,13 +19,17 @@ COPY README.md ./
 COPY avatar_runtime ./avatar_runtime
 COPY server ./server
 COPY clients ./clients
-RUN pip install --no-deps . && python -c "import server.app, avatar_runtime.session"
+RUN pip install --no-deps . && python -c "import server.app, avatar_runtime.session" \
+    && find /opt/venv -depth -type d -path '*/site-packages/*' -name tests -exec rm -rf {} + \
+    && python -m pip uninstall -q -y pip setuptools
+# (the venv ships without pip and the packages' own test suites: 52 MB of 1194, docs/deploy.md)
 
 # --- the runtime image -------------------------------------------------------------------------
 FROM ${PYTHON_IMAGE} AS runtime
 # the system packages come from the list `make install` reads, through the same script
 COPY apt-packages.txt scripts/install_system_packages.sh /tmp/setup/
-RUN /tmp/setup/install_system_packages.sh /tmp/setup/apt-packages.txt \
+RUN printf 'path-exclude=/usr/share/%s/*\n' doc man locale info > /etc/dpkg/dpkg.cfg.d/no-docs \
+    && /tmp/setup/install_system_packages.sh /tmp/setup/apt-packages.txt \
     && rm -rf /var/lib/apt/lists/* /tmp/setup \
     && useradd --uid 10001 --no-create-home --home-dir /nonexistent --shell /usr/sbin/nologin avatar
 COPY --from=app /opt/venv /opt/venv
@@ -41,6 +45,6 @@ ENV PATH=/opt/venv/bin:$PATH \
 USER 10001
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=60s --retries=3 \
-    CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/livez', timeout=2)"]
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen(f\"http://127.0.0.1:{os.environ.get('AVATAR_PORT', '8000')}/livez\", timeout=2)"]
 # `python -m server` is `avatar serve`: uvicorn with the production flags of server.settings
 CMD ["python", "-m", "server"]

@@ -34,7 +34,7 @@ services:
 
   nginx:
     profiles: [proxy]
-    image: nginx:1.27-alpine
+    image: ${NGINX_IMAGE:-nginx:1.27-alpine}   # any nginx whose config is /etc/nginx/nginx.conf
     depends_on: [avatar]
     read_only: true
     tmpfs:

@@ -68,7 +68,7 @@ podman run --rm "$TAG" python -c "import importlib.util as u, sys; sys.exit(u.fi
 podman rm -f "$NAME" >/dev/null 2>&1 || true
 t0=$(date +%s%N)
 podman run -d --name "$NAME" --network host --read-only --tmpfs /tmp \
-  -e AVATAR_PORT="$PORT" -e AVATAR_API_KEYS="$KEY" "$TAG" >/dev/null
+  -e AVATAR_PORT="$PORT" -e AVATAR_API_KEYS="[\"$KEY\"]" "$TAG" >/dev/null
 until curl -fs "http://127.0.0.1:$PORT/readyz" >/dev/null; do
   [[ $(podman inspect -f '{{.State.Running}}' "$NAME") == true ]] || { podman logs "$NAME"; exit 1; }
   sleep 0.2
@@ -76,6 +76,10 @@ done
 echo "readyz 200 after $((($(date +%s%N) - t0) / 1000000)) ms"
 curl -fs -H "Authorization: Bearer $KEY" -H 'Content-Type: application/json' -d '{}' \
   "http://127.0.0.1:$PORT/v1/sessions" | python3 -c "import json, sys; print('session:', json.load(sys.stdin)['session_id'][:8])"
+if [[ -x .venv/bin/avatar-client ]]; then  # the whole path in the image: TTS, EGL, encoder
+  .venv/bin/avatar-client --url "http://127.0.0.1:$PORT" --key "$KEY" \
+    say "Hello from inside the container." --out "$WORK/say.webm" | sed 's/^/say: /'
+fi
 podman healthcheck run "$NAME" && echo "healthcheck: healthy"
 t0=$(date +%s%N)
 podman stop -t 30 "$NAME" >/dev/null

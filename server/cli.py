@@ -39,8 +39,9 @@ def _serve(args: argparse.Namespace) -> int:
         settings = Settings(**overrides)
     except ValidationError as exc:
         first = exc.errors(include_url=False)[0]
-        raise AvatarError(f"bad settings: {str(first['msg']).removeprefix('Value error, ')}") \
-            from None
+        where = f"AVATAR_{str(first['loc'][0]).upper()}: " if first["loc"] else ""
+        raise AvatarError(f"bad settings: {where}"
+                          f"{str(first['msg']).removeprefix('Value error, ')}") from None
     serve(settings)
     return 0
 

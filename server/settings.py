@@ -15,8 +15,8 @@ import json
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-from pydantic import Field, SecretStr, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
 
@@ -50,7 +50,8 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="AVATAR_", env_nested_delimiter="__",
                                       env_file=".env", env_ignore_empty=True, extra="ignore",
-                                      use_attribute_docstrings=True)
+                                      use_attribute_docstrings=True,
+                                      hide_input_in_errors=True)  # keys never in a log
 
     env: Literal["development", "production"] = "development"
     """``production`` refuses debug fault hooks (``faults``)."""
@@ -92,9 +93,9 @@ class Settings(BaseSettings):
     sessions_per_minute_per_key: Annotated[int, Field(ge=1, le=100_000)] = 10
     """Session creations a key may make in any 60 s (429 beyond). Without API keys every caller
     is the one key ``anonymous``: the limit is for all of them together."""
-    api_keys: list[SecretStr] = []
+    api_keys: Annotated[list[SecretStr], NoDecode] = []
     """Bearer keys for REST; empty: the API is open, which is only allowed on a loopback host."""
-    allowed_origins: list[str] = []
+    allowed_origins: Annotated[list[str], NoDecode] = []
     """Origins (``scheme://host[:port]``) a browser may open the stream from, besides the
     server's own, and that may call the REST API cross-origin (CORS, without credentials). A
     connection without an Origin header (not a browser) needs only its ticket."""
@@ -146,6 +147,20 @@ class Settings(BaseSettings):
     seed: int | None = None
     """Seeds every session's motion (tests); None: random."""
 
+    @field_validator("api_keys", "allowed_origins", mode="before")
+    @classmethod
+    def _list_from_env(cls, value: Any) -> Any:
+        """A JSON list (``'["k1","k2"]'``) or comma-separated values (``k1,k2``)."""
+        if not isinstance(value, str):
+            return value
+        text = value.strip()
+        if text.startswith("["):
+            try:
+                return json.loads(text)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"not a JSON list ({e.msg} at character {e.pos})") from None
+        return [item.strip() for item in text.split(",") if item.strip()]
+
     @model_validator(mode="after")
     def _check(self) -> Settings:
         if not self.api_keys and not is_loopback(self.host):
@@ -194,7 +209,7 @@ def settings_reference() -> str:
             kind = " or ".join(_kind_name(a) for a in get_args(info.annotation))
         else:
             kind = getattr(info.annotation, "__name__", None) or str(info.annotation)
-            kind = {"list": "JSON list"}.get(kind, kind).replace("|", "or")
+            kind = {"list": "JSON list or a,b"}.get(kind, kind).replace("|", "or")
         doc = " ".join((info.description or "").split()).replace("|", "\\|")
         rows.append(f"| `AVATAR_{name.upper()}` | {kind} | {default} | {doc} |")
     return "\n".join(rows) + "\n"

@@ -24,7 +24,7 @@ data:
         server {
             listen 8080;
             proxy_http_version 1.1;
-            proxy_set_header Host $host;
+            proxy_set_header Host $http_host;
             proxy_set_header X-Forwarded-For $proxy_add_x_forwarded_for;
             proxy_set_header X-Forwarded-Proto $http_x_forwarded_proto;
             proxy_set_header Upgrade $http_upgrade;

@@ -52,6 +52,26 @@ def test_settings_from_environment_and_cross_checks(monkeypatch, tmp_path):
     assert Settings(bundles=tmp_path, host="::1").host == "::1"  # loopback v6 is fine open
 
 
+def test_list_settings_take_json_or_commas_and_never_echo_a_key(monkeypatch, tmp_path):
+    monkeypatch.setenv("AVATAR_API_KEYS", " k1, k2 ,")
+    monkeypatch.setenv("AVATAR_ALLOWED_ORIGINS", '["https://app.example"]')
+    s = Settings(bundles=tmp_path)
+    assert s.key_values() == ["k1", "k2"] and s.allowed_origins == ["https://app.example"]
+    monkeypatch.setenv("AVATAR_API_KEYS", '["secret-key-1",')
+    with pytest.raises(ValidationError, match="not a JSON list") as err:
+        Settings(bundles=tmp_path)
+    assert "secret-key-1" not in str(err.value)
+
+
+def test_serve_names_the_bad_setting(monkeypatch, tmp_path, capsys):
+    from avatar_runtime.cli import main
+
+    monkeypatch.setenv("AVATAR_API_KEYS", '["secret-key-1",')
+    assert main(["serve", "--bundles", str(tmp_path)]) != 0
+    err = capsys.readouterr().err
+    assert "bad settings: AVATAR_API_KEYS: not a JSON list" in err and "secret-key-1" not in err
+
+
 def test_uvicorn_runs_with_the_production_flags(tmp_path):
     opts = uvicorn_options(Settings(bundles=tmp_path))
     assert opts["ws"] == "websockets-sansio" and opts["ws_max_size"] == 65536
