@@ -182,12 +182,29 @@ app.sample = () => {
   return { sum, corner: alpha(0, 0), centre: alpha(source.width >> 1, source.height >> 1) };
 };
 
+// The avatar to open: the picker's choice, else ?avatar=ID, else the server's default. The
+// picker lists every avatar the server holds (by name, with the id where names repeat).
+function pickAvatar(listing) {
+  const select = $("avatar-pick"), ids = listing.avatars.map((a) => a.id);
+  if (select.options.length !== ids.length || [...select.options].some((o, i) => o.value !== ids[i])) {
+    const names = listing.avatars.map((a) => a.name || a.id);
+    select.replaceChildren(...listing.avatars.map((a, i) => new Option(
+      names.indexOf(names[i]) !== names.lastIndexOf(names[i]) ? `${names[i]} (${a.id})` : names[i],
+      a.id)));
+    const asked = new URLSearchParams(location.search).get("avatar");
+    select.value = ids.includes(app.avatarId) ? app.avatarId
+      : ids.includes(asked) ? asked : listing.default;
+  }
+  app.avatarId = select.value || listing.default;
+  return app.avatarId;
+}
+
 async function connect() {
   show("error", "");
   app.closed = null;
   show("state", "connecting");
   const listing = await api("GET", "/v1/avatars");
-  app.avatar = await api("GET", `/v1/avatars/${encodeURIComponent(listing.default)}`);
+  app.avatar = await api("GET", `/v1/avatars/${encodeURIComponent(pickAvatar(listing))}`);
   setUpStyles(app.avatar);
   const { pick, note } = chooseFormat(app.avatar.formats);
   app.format = pick;
@@ -200,7 +217,7 @@ async function connect() {
   ws.binaryType = "arraybuffer";
   ws.onmessage = (event) => (typeof event.data === "string" ? onText(event.data)
                                                              : onBinary(event.data));
-  ws.onclose = onClose;
+  ws.onclose = (event) => { if (app.ws === ws) onClose(event); };  // not a replaced socket's
   app.ws = ws;
 }
 
@@ -444,6 +461,11 @@ $("backdrop").addEventListener("drop", (event) => {
 });
 $("background").addEventListener("input", (event) => {
   $("backdrop").style.background = event.target.value;
+});
+$("avatar-pick").addEventListener("change", () => {  // another avatar: a new session
+  app.avatarId = $("avatar-pick").value;
+  app.ws?.close();
+  connect().catch((e) => fail(e.message));
 });
 $("connect").addEventListener("click", () => {
   app.ws?.close();

@@ -122,3 +122,37 @@ def test_the_page_speaks_a_dropped_file_and_the_microphone(bundles, speech):
 
         asyncio.run(go())
         assert server.logs.tracebacks() == []
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_page_lets_the_user_pick_the_avatar(tiny_bundle, tmp_path):
+    """Two avatars side by side: the picker lists both, ``?avatar=`` opens one, and picking
+    the other opens a new session on it that streams."""
+    root = tmp_path / "bundles"
+    for name in ("tiny", "second"):
+        shutil.copytree(tiny_bundle, root / name)
+    with live_server(root, max_sessions=2) as server:
+        async def go() -> None:
+            async with Browser() as browser:
+                await browser.call("Page.navigate", url=server.url + "/?format=rgba&avatar=second")
+                await browser.wait_for("window.avatarApp && avatarApp.framesDrawn > 5")
+                assert await browser.js("avatarApp.session.avatar || avatarApp.avatar.id") \
+                    == "second"
+                options = await browser.js("[...document.getElementById('avatar-pick')"
+                                           ".options].map((o) => o.value)")
+                assert sorted(options) == ["second", "tiny"]
+                first = await browser.js("avatarApp.session.session_id")
+                await browser.js("""(() => { const s = document.getElementById('avatar-pick');
+                    s.value = 'tiny'; s.dispatchEvent(new Event('change')); })()""")
+                await browser.wait_for(f"avatarApp.session.session_id !== {first!r} && "
+                                       "avatarApp.avatar.id === 'tiny'")
+                drawn = await browser.js("avatarApp.framesDrawn")
+                await browser.wait_for(f"avatarApp.framesDrawn > {drawn} + 5")
+                assert (await browser.js("document.getElementById('state').textContent")
+                        ).startswith("streaming")
+                assert await browser.js("avatarApp.errors") == []
+                assert browser.page_errors() == []
+
+        asyncio.run(go())
+        assert server.logs.tracebacks() == []
