@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install system-packages test test-packages lint audit soak fuzz-long ramp \
+.PHONY: install system-packages test test-packages lint audit soak fuzz-long ramp image \
 	schemathesis-long serve bench-server head render-head bench-raster face bench-face animation \
 	bench-animation renderer bench-renderer avatar bench clean
 
@@ -61,6 +61,9 @@ fuzz-long: install
 	$(BIN)/python benchmarks/fuzz_long.py --minutes 10 --json runs/fuzz-long.json
 ramp: install
 	$(BIN)/python benchmarks/capacity_ramp.py --max 6 --step 15 --json runs/ramp.json
+# The server image built with podman and run, then compose's server and nginx (root; docs/deploy.md)
+image: install
+	scripts/image_build.sh && scripts/compose_check.sh
 schemathesis-long: install
 	AVATAR_FUZZ_EXAMPLES=500 $(BIN)/python -m pytest tests/server/test_fuzz.py -s -p no:randomly \
 		--timeout 3600

@@ -7,7 +7,8 @@ Subcommands:
 * ``avatar render-head --out docs/head`` renders the head (neutral, jaw open, smile, blink,
   turned 30 degrees) to PNGs with the headless rasterizer, so a person can look at it.
 * ``avatar synth --config tiny|cpu|paper --out DIR [--pictures docs/synthetic]`` builds the
-  synthetic actor's capture dataset (docs/dataset.md).
+  synthetic actor's capture dataset (docs/dataset.md); with ``--actor SEED`` it shoots another
+  actor as a capture folder (videos, audio, transcripts; truth apart: docs/capture.md).
 * ``avatar train-face --data DIR --out RUN [--config cpu]`` trains (or resumes) the mouth and
   eye VAEs; ``avatar face-artifacts --data DIR --run RUN --out artifacts/face --docs docs/face``
   evaluates them beside baselines and writes the committed artifacts (docs/face.md).
@@ -172,6 +173,10 @@ def _synth(args: argparse.Namespace) -> int:
 
     overrides = {} if args.seed is None else {"seed": args.seed}
     config = get_config(args.config, **overrides)
+    if args.actor is not None:
+        return _synth_capture(args, config)
+    if args.truth:
+        raise AvatarError("--truth goes with --actor (a capture folder's truth)")
     manifest = build_dataset(config, args.out, progress=not args.no_progress)
     frames = sum(t["n_frames"] for t in manifest["takes"])
     print(f"dataset {config.name!r}: {len(manifest['takes'])} takes, {frames} frames, "
@@ -183,6 +188,26 @@ def _synth(args: argparse.Namespace) -> int:
         out = Path(args.pictures)
         print(f"wrote {contact_sheet(args.out, out / 'contact_sheet.jpg')} and "
               f"{style_timeline(args.out, out / 'style_timeline.png')}")
+    return 0
+
+
+def _synth_capture(args: argparse.Namespace, config) -> int:
+    from training.capture.synth import synth_capture
+
+    if args.actor < 0:
+        raise AvatarError(f"--actor is a seed >= 0, not {args.actor}")
+    if args.pictures:
+        raise AvatarError("--pictures is for the dataset; a capture folder's frames are videos")
+    try:
+        summary = synth_capture(config, args.actor, args.out, truth=args.truth,
+                                progress=not args.no_progress)  # fmt: skip
+    except FileExistsError as exc:
+        raise AvatarError(str(exc)) from None
+    frames = sum(t["n_frames"] for t in summary["takes"])
+    ident = summary["identity"]["names"]
+    print(f"capture of actor {args.actor} ({ident['skin']}, {ident['iris']} eyes, "
+          f"{ident['hair']} hair): {len(summary['takes'])} takes, {frames} frames, in "
+          f"{summary['build_seconds']} s -> {summary['capture']} (truth: {summary['truth']})")
     return 0
 
 
@@ -330,6 +355,10 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, help="override the preset's seed")
     p.add_argument("--pictures", help="also write contact_sheet.jpg and style_timeline.png here")
+    p.add_argument("--actor", type=int, metavar="SEED",
+                   help="another actor, drawn from SEED, shot as a capture folder (videos, audio, "
+                        "transcripts: docs/capture.md) instead of a dataset")
+    p.add_argument("--truth", help="with --actor: where its truth goes (default OUT.truth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)
     p = sub.add_parser("train-face", help="train the mouth and eye VAEs (resumes a run)")

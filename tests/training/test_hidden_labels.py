@@ -1,8 +1,9 @@
 """The hidden style labels are read by evaluation only (issue 4: "no training code may read it").
 
 The source of every module under ``training/`` is scanned: only ``training/evaluate/`` may import
-the reader or name the hidden folder; the dataset builder may import the *writer* and the folder
-name it writes to, nothing else.
+the reader or name the hidden folder; the dataset builder and the synthetic shoot (which writes
+its truth apart from the capture folder) may import the *writer* and the folder name it writes
+to, nothing else.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-WRITER = ROOT / "training" / "data" / "build.py"
+WRITERS = (ROOT / "training" / "data" / "build.py", ROOT / "training" / "capture" / "synth.py")
 
 
 def _docstrings(tree: ast.AST) -> set[int]:
@@ -31,7 +32,7 @@ def _violations(path: Path) -> list[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module == "training.evaluate.hidden":
             names = {a.name for a in node.names}
-            if path != WRITER or not names <= {"write_hidden_styles", "HIDDEN_DIR"}:
+            if path not in WRITERS or not names <= {"write_hidden_styles", "HIDDEN_DIR"}:
                 found.append(f"imports {sorted(names)} from training.evaluate.hidden")
         elif isinstance(node, ast.Import) and any(
             a.name.startswith("training.evaluate") for a in node.names

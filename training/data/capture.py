@@ -155,6 +155,8 @@ class CaptureRig:
         size: frame width and height in pixels.
         seed: seed of the plates and the hair strands.
         detail: 0..1, strength of everything the mesh lacks (0: the raster over the plate).
+        hair: RGB of the hair strands (default: the default actor's, a little lighter than
+            the painted hair, as strands catch light).
 
     Raises:
         ValueError: no cameras, or ``detail`` outside [0, 1].
@@ -169,12 +171,14 @@ class CaptureRig:
         size: int,
         seed: int,
         detail: float = 1.0,
+        hair: np.ndarray | None = None,
     ) -> None:
         if not cameras:
             raise ValueError("a capture rig needs at least one camera")
         if not 0.0 <= detail <= 1.0:
             raise ValueError(f"detail must be in [0, 1], got {detail}")
         self.size, self.seed, self.detail = int(size), int(seed), float(detail)
+        self._hair_rgb = HAIR_STRAND if hair is None else np.asarray(hair, dtype=np.float32)
         self.cameras = {name: cam.scaled(self.size, self.size) for name, cam in cameras.items()}
         self.backgrounds: dict[str, np.ndarray] = {
             name: background_plate(name, self.size, self.seed) for name in self.cameras
@@ -280,7 +284,8 @@ class CaptureRig:
             bg = plate[box + (c,)] * shade
             comp = np.where(m, rgba[win + (c,)] * neck, bg[in_box])
             flat = comp.ravel()
-            flat[band.idx] = flat[band.idx] * keep_v + (HAIR_STRAND[c] * x + RIM_COLOUR[c] * y + z)
+            lit = self._hair_rgb[c] * x + RIM_COLOUR[c] * y + z
+            flat[band.idx] = flat[band.idx] * keep_v + lit
             bg[in_box] = comp
             frame[box + (c,)] = np.clip(np.rint(bg), 0, 255)
         truth = mask.copy()

@@ -60,7 +60,7 @@ wider than neutral) and ``lower_lip_depress`` in [-0.6, 1] (negative: lower lip 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -141,6 +141,8 @@ class Performance:
     """The styles of the take: evaluation only, the builder stores it apart."""
     modulation: dict[str, np.ndarray]
     """The (T,) float32 modulation channels of ``style``: evaluation only, stored apart too."""
+    sentence_starts: list[float] = field(default_factory=list)
+    """Where each of ``sentences`` begins (s)."""
 
 
 def _smooth_noise(rng: np.random.Generator, n: int, sigma: float, k: int = 1) -> np.ndarray:
@@ -315,6 +317,7 @@ def perform_take(
     *,
     fps: int = 25,
     force_style: tuple[str, float] | None = None,
+    whole_sentences: bool = False,
 ) -> Performance:
     """Perform one take: styles, script, and every frame's expression weights, gaze and pose.
 
@@ -325,6 +328,7 @@ def perform_take(
         rng: the only source of randomness (split into independent streams per part).
         fps: frames per second.
         force_style: ``(name, intensity)`` for one style over the whole take (tests, figures).
+        whole_sentences: no sentence cut at the take's end (``write_script``).
 
     Returns:
         The ``Performance``.
@@ -345,7 +349,7 @@ def perform_take(
     mod = style_modulation(timeline, fps=fps)
     script = write_script(
         n_frames, r_script, frontend, lambda s: float(mod["rate"][min(int(s * fps), n_frames - 1)]),
-        fps=fps,
+        fps=fps, whole_sentences=whole_sentences,
     )  # fmt: skip
     timed = phonemes_to_visemes(script.phonemes, max_duration_s=script.duration_s)
     visemes = sample_frames(timed, fps=fps, duration_s=script.duration_s,
@@ -393,4 +397,5 @@ def perform_take(
         fps=fps, sentences=script.sentences, phonemes=script.phonemes, visemes=visemes,
         w=w, b=head.expression_to_b(w).astype(np.float32), pose=pose,
         gaze=gaze.astype(np.float32), style=timeline, modulation=mod,
+        sentence_starts=script.starts,
     )  # fmt: skip

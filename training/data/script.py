@@ -25,7 +25,7 @@ import binascii
 import sqlite3
 from collections.abc import Callable, Sequence
 from contextlib import closing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -45,6 +45,8 @@ ENDINGS = ((".", 0.6), ("?", 0.25), ("!", 0.15))
 EXCLUDED = frozenset(
     {"ass", "crap", "crappy", "damn", "damned", "fucking", "goddamn", "retarded", "shit"}
 )
+#: Sentences drawn again, at most, for one that ends inside the take (``whole_sentences``).
+REDRAWS = 30
 #: Shortest phoneme kept when the take's end cuts one (s); a shorter tail becomes silence.
 MIN_CUT_S = 0.01
 
@@ -125,6 +127,8 @@ class Script:
     ``duration_s`` exactly, neighbouring silences merged."""
     duration_s: float
     """Length of the take: ``n_frames / fps``."""
+    starts: list[float] = field(default_factory=list)
+    """Where each sentence begins (s), in the order of ``sentences``."""
 
 
 def _append(out: list[TimedPhoneme], phoneme: str, start: float, end: float) -> None:
@@ -144,6 +148,7 @@ def write_script(
     fps: int = 25,
     pause_s: tuple[float, float] = (0.25, 0.9),
     words: Sequence[str] | None = None,
+    whole_sentences: bool = False,
 ) -> Script:
     """Sentences through the frontend, end to end with pauses, until the take is full.
 
@@ -160,6 +165,9 @@ def write_script(
         fps: frames per second.
         pause_s: (shortest, longest) pause between sentences at rate 1, in seconds.
         words: the vocabulary; default ``word_list()``.
+        whole_sentences: never cut a sentence: one that would run past the end is drawn again
+            (up to ``REDRAWS`` times), and the take ends in silence instead (a capture take,
+            whose transcript must be what its audio says).
 
     Returns:
         The ``Script``.
@@ -174,6 +182,7 @@ def write_script(
     vocabulary = word_list() if words is None else words
     total = n_frames / fps
     sentences: list[str] = []
+    starts: list[float] = []
     out: list[TimedPhoneme] = []
     t = float(rng.uniform(*pause_s))
     if t > 0:
@@ -182,7 +191,16 @@ def write_script(
         text = make_sentence(vocabulary, rng)
         rate = float(np.clip(rate_at(t), MIN_RATE, MAX_RATE))
         result = frontend.run(text, rate=rate)
+        for _ in range(REDRAWS if whole_sentences else 0):
+            if t + result.speech_s <= total:
+                break
+            text = make_sentence(vocabulary, rng)
+            result = frontend.run(text, rate=rate)
+        if whole_sentences and t + result.speech_s > total:
+            _append(out, SILENCE, t, total)
+            break
         sentences.append(text)
+        starts.append(t)
         for p in result.phonemes:
             start, end = t + p.start_s, min(t + p.end_s, total)
             if start >= total:
@@ -200,4 +218,4 @@ def write_script(
         _append(out, SILENCE, out[-1].end_s, total)
     out[-1] = TimedPhoneme(out[-1].phoneme, out[-1].start_s, total)
     validate_intervals(out, max_duration_s=total)
-    return Script(sentences=sentences, phonemes=out, duration_s=total)
+    return Script(sentences=sentences, phonemes=out, duration_s=total, starts=starts)

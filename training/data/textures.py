@@ -31,7 +31,6 @@ from training.head import surface as sf
 EYEBALL_RADIUS = 0.011
 #: The iris stays this close (metres) to the middle of the opening, horizontally / vertically.
 IRIS_TRAVEL = (0.0075, 0.004)
-PALE_LIP = np.array([196.0, 132.0, 122.0], dtype=np.float32)
 GLOSS = np.array([252.0, 226.0, 220.0], dtype=np.float32)
 
 
@@ -110,13 +109,19 @@ class TexturePainter:
     Args:
         head: the head model (its rectangles, atlas size and expression names).
         atlas: (H, W, 3|4) uint8 static atlas of the procedural head (``paint_atlas``).
+        palette: the colours the atlas was painted with (``paint_atlas(palette=...)``).
 
     Raises:
         ValueError: the atlas does not fit the head, or it is not the procedural atlas whose
             features this painter redraws (the neutral repaint differs from it).
     """
 
-    def __init__(self, head: HeadModel, atlas: np.ndarray) -> None:
+    def __init__(
+        self, head: HeadModel, atlas: np.ndarray, palette: atlas_mod.Palette | None = None
+    ) -> None:
+        self.palette = palette or atlas_mod.DEFAULT_PALETTE
+        self._lip = self.palette.rgb("lip")
+        self._pale_lip = np.asarray(self.palette.pale_lip, dtype=np.float32)
         width, height = head.atlas_size
         if atlas.dtype != np.uint8 or atlas.shape[:2] != (height, width) or atlas.ndim != 3:
             raise ValueError(
@@ -183,7 +188,7 @@ class TexturePainter:
 
     def _setup_eyes(self) -> None:
         tex = atlas_mod.skin_texels(self.size, self._eyes.rect)
-        base = atlas_mod.eye_base(self.size, self._eyes.rect)
+        base = atlas_mod.eye_base(self.size, self._eyes.rect, palette=self.palette)
         self._eye_windows = []
         for side in (1, -1):  # +1: the actor's left eye (+x)
             dx, dy = tex.x - side * sf.EYE_X, tex.y - sf.Y_EYES
@@ -219,7 +224,7 @@ class TexturePainter:
         self._paint_band(mouth, {})
         for _, win, dx, dy, front, base in self._eye_windows:
             img = base.copy()  # (3, h, w): painted through its (h, w, 3) view
-            atlas_mod.paint_eye(img.transpose(1, 2, 0), dx, dy, front)
+            atlas_mod.paint_eye(img.transpose(1, 2, 0), dx, dy, front, palette=self.palette)
             _store(eyes, win, img)
         for name, got, want in (("mouth", mouth, self._mouth), ("eyes", eyes, self._eyes)):
             diff = np.abs(got.astype(np.int16) - want.static).max()
@@ -237,7 +242,7 @@ class TexturePainter:
         return 0.0 if i is None else float(min(max(w[i], 0.0), 1.2))
 
     def _paint_band(self, out: np.ndarray, params: dict) -> None:
-        col = atlas_mod.mouth_interior(self._band_beta, self._band_x, **params)
+        col = atlas_mod.mouth_interior(self._band_beta, self._band_x, lip_rgb=self._lip, **params)
         _store(out, self._band_win, np.moveaxis(col, -1, 0))
 
     def _paint_mouth(self, w: np.ndarray, out: np.ndarray) -> None:
@@ -279,8 +284,8 @@ class TexturePainter:
         self._mouth.shade(
             out,
             [  # pressed lips look thinner and paler, stretched ones a little paler
-                ("press_thin", 0.6 * press, PALE_LIP),
-                ("lips", 0.25 * stretch, PALE_LIP),
+                ("press_thin", 0.6 * press, self._pale_lip),
+                ("lips", 0.25 * stretch, self._pale_lip),
                 ("gloss", 0.45 * pucker + 0.3 * funnel, GLOSS),
                 ("press_line", 0.45 * press, None),
                 ("pucker_lines", 0.22 * pucker + 0.1 * funnel, None),
@@ -313,7 +318,7 @@ class TexturePainter:
                 img = base.copy()  # (3, h, w): painted through its (h, w, 3) view
                 atlas_mod.paint_eye(
                     img.transpose(1, 2, 0), dx, dy, front, closure=closure, lower_lid=lower,
-                    iris_offset=offset, iris_scale=scale,
+                    iris_offset=offset, iris_scale=scale, palette=self.palette,
                 )  # fmt: skip
                 _store(out, win, img)
         g = lambda name: self._w(w, name)  # noqa: E731

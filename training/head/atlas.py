@@ -22,17 +22,45 @@ from PIL import Image
 from training.head import mesh
 from training.head import surface as sf
 
-SKIN = np.array([224.0, 172.0, 146.0])
-HAIR = np.array([50.0, 35.0, 26.0])
 LIP = np.array([178.0, 94.0, 92.0])
-BROW = np.array([62.0, 44.0, 33.0])
 SCLERA = np.array([236.0, 231.0, 226.0])
-IRIS = np.array([72.0, 98.0, 122.0])
 PUPIL = np.array([14.0, 13.0, 15.0])
 TEETH = np.array([234.0, 228.0, 212.0])
 THROAT = np.array([34.0, 9.0, 11.0])
 MOUTH_WALL = np.array([112.0, 38.0, 44.0])
 TONGUE = np.array([176.0, 84.0, 88.0])
+
+
+@dataclass(frozen=True)
+class Palette:
+    """The colours of one actor that vary from person to person (RGB, 0-255).
+
+    The default is the default actor's, exactly the module constants, so the default paint is
+    unchanged byte for byte; ``training.head.identity`` draws others. Sclera, pupil, teeth and
+    the mouth interior are everyone's.
+    """
+
+    skin: tuple[float, float, float] = (224.0, 172.0, 146.0)
+    cheek: tuple[float, float, float] = (214.0, 132.0, 118.0)
+    """Warmth on cheeks, nose and chin."""
+    crease: tuple[float, float, float] = (190.0, 135.0, 118.0)
+    """The upper-lid crease."""
+    nostril: tuple[float, float, float] = (70.0, 38.0, 36.0)
+    hair: tuple[float, float, float] = (50.0, 35.0, 26.0)
+    brow: tuple[float, float, float] = (62.0, 44.0, 33.0)
+    lash: tuple[float, float, float] = (30.0, 20.0, 18.0)
+    lip: tuple[float, float, float] = (178.0, 94.0, 92.0)
+    pale_lip: tuple[float, float, float] = (196.0, 132.0, 122.0)
+    """Lips pressed thin or stretched (the dynamic mouth texture)."""
+    iris: tuple[float, float, float] = (72.0, 98.0, 122.0)
+
+    def rgb(self, name: str) -> np.ndarray:
+        """One colour as a float64 array."""
+        return np.array(getattr(self, name), dtype=np.float64)
+
+
+DEFAULT_PALETTE = Palette()
+
 #: Half-width (metres) of an eye opening, measured from its centre at (+-EYE_X, Y_EYES).
 EYE_HALF_WIDTH = 0.0135
 
@@ -141,19 +169,21 @@ def lip_outline(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(y >= sf.Y_SEAM, (y - sf.Y_SEAM) - h_up, (sf.Y_SEAM - y) - h_lo)
 
 
-def _under_eyes(img: np.ndarray, x: np.ndarray, y: np.ndarray, front: np.ndarray) -> None:
+def _under_eyes(
+    img: np.ndarray, x: np.ndarray, y: np.ndarray, front: np.ndarray, palette: Palette
+) -> None:
     """Warmth on cheeks, nose and chin, and the brows: what lies under the eye paint."""
     ax = np.abs(x)
     _blend(
         img,
-        np.array([214.0, 132.0, 118.0]),
+        palette.rgb("cheek"),
         0.35
         * front
         * (sf.gauss(ax, y, 0.045, -0.018, 0.014, 0.012) + sf.gauss(x, y, 0.0, -0.012, 0.008, 0.01)),
     )
     # Brows: an arch above each eye, thinning toward the temple.
     arch, half, inside = brow_line(x)
-    _blend(img, BROW, 0.9 * front * inside * _soft(np.abs(y - arch) - half, 0.0012))
+    _blend(img, palette.rgb("brow"), 0.9 * front * inside * _soft(np.abs(y - arch) - half, 0.0012))
 
 
 def paint_eye(
@@ -166,6 +196,7 @@ def paint_eye(
     lower_lid: float = 0.0,
     iris_offset: tuple[float, float] = (0.0, 0.0),
     iris_scale: float = 1.0,
+    palette: Palette = DEFAULT_PALETTE,
 ) -> None:
     """Paint one eye into ``img`` (..., 3): almond opening with sclera, iris, pupil, lash line.
 
@@ -178,6 +209,7 @@ def paint_eye(
         iris_offset: (x, y) shift of iris and pupil on the eyeball (metres; +x the actor's left,
             +y up); the lids clip them.
         iris_scale: horizontal foreshortening of the iris (cos of the gaze yaw).
+        palette: the actor's colours (iris, crease, lashes).
     """
     k = np.clip(1 - (dx / EYE_HALF_WIDTH) ** 2, 0.0, 1.0)
     lo = -0.0042 * k**0.9
@@ -187,7 +219,7 @@ def paint_eye(
     opening = _soft(np.maximum(dy - up, lo - dy), 0.0006) * (k > 0)
     lash = _soft(np.abs(dy - up - 0.0004) - 0.00045, 0.0005) * (k > 0.02)
     crease = _soft(np.abs(dy - 0.0060 * k**0.8 - 0.0042) - 0.0003, 0.0008) * (k > 0.1)
-    _blend(img, np.array([190.0, 135.0, 118.0]), 0.5 * front * crease)
+    _blend(img, palette.rgb("crease"), 0.5 * front * crease)
     _blend(img, SCLERA, front * opening)
     ix, iy = iris_offset
     if ix or iy or iris_scale != 1.0:
@@ -198,7 +230,7 @@ def paint_eye(
         glint = np.hypot(dx + 0.0016, dy - 0.0022)
     _blend(
         img,
-        IRIS,
+        palette.rgb("iris"),
         front * opening * _soft(r - 0.0058, 0.0004),
         shade=1.0 - 0.5 * np.clip(r - 0.004, 0, None) / 0.0018,
     )
@@ -206,10 +238,13 @@ def paint_eye(
     _blend(
         img, np.array([250.0, 250.0, 250.0]), 0.8 * front * opening * _soft(glint - 0.0008, 0.0003)
     )
-    _blend(img, np.array([30.0, 20.0, 18.0]), front * lash)
+    _blend(img, palette.rgb("lash"), front * lash)
 
 
-def eye_base(size: int, window: tuple[int, int, int, int], seed: int = 7) -> np.ndarray:
+def eye_base(
+    size: int, window: tuple[int, int, int, int], seed: int = 7,
+    palette: Palette = DEFAULT_PALETTE,
+) -> np.ndarray:
     """The (h, w, 3) float64 paint of ``window`` before the eyes are drawn: skin, grain, warmth
     and brows, exactly as ``paint_atlas(size, seed)`` has it there.
 
@@ -220,27 +255,30 @@ def eye_base(size: int, window: tuple[int, int, int, int], seed: int = 7) -> np.
     tex = skin_texels(size, window)
     x0, y0, w, h = tex.window
     img = np.empty((h, w, 3))
-    img[...] = SKIN
+    img[...] = palette.rgb("skin")
     img *= _skin_grain((rows, size), rng)[y0 : y0 + h, x0 : x0 + w][..., None]
     img *= (1.0 - 0.08 * sf.smoothstep(0.72, 0.85, tex.t))[..., None]
-    _under_eyes(img, tex.x, tex.y, tex.front)
+    _under_eyes(img, tex.x, tex.y, tex.front, palette)
     return img
 
 
 def _face(
-    img: np.ndarray, x: np.ndarray, y: np.ndarray, front: np.ndarray, eye_closure: float
+    img: np.ndarray, x: np.ndarray, y: np.ndarray, front: np.ndarray, eye_closure: float,
+    palette: Palette,
 ) -> None:
     ax = np.abs(x)
-    _under_eyes(img, x, y, front)
+    _under_eyes(img, x, y, front, palette)
     for side in (1, -1):
-        paint_eye(img, x - side * sf.EYE_X, y - sf.Y_EYES, front, closure=eye_closure)
+        paint_eye(img, x - side * sf.EYE_X, y - sf.Y_EYES, front, closure=eye_closure,
+                  palette=palette)
     # Lips with a darker contact line.
     d = lip_outline(x, y)
-    _blend(img, LIP, 0.95 * front * _soft(d, 0.0012) * (ax < 0.027))
-    _blend(img, LIP * 0.6, front * _soft(np.abs(y - sf.Y_SEAM) - 0.0005, 0.0008) * (ax < 0.025))
+    lip = palette.rgb("lip")
+    _blend(img, lip, 0.95 * front * _soft(d, 0.0012) * (ax < 0.027))
+    _blend(img, lip * 0.6, front * _soft(np.abs(y - sf.Y_SEAM) - 0.0005, 0.0008) * (ax < 0.025))
     # Nostrils, on the underside of the nose.
     nostrils = sf.gauss(ax, y, 0.0075, -0.0275, 0.0028, 0.0016)
-    _blend(img, np.array([70.0, 38.0, 36.0]), 0.9 * front * nostrils)
+    _blend(img, palette.rgb("nostril"), 0.9 * front * nostrils)
 
 
 def mouth_interior(
@@ -257,6 +295,7 @@ def mouth_interior(
     lower_teeth_shade: float = 1.0,
     throat_beta: float = 0.47,
     front_teeth: tuple[float, float] = (0.0, 0.0),
+    lip_rgb: np.ndarray = LIP,
 ) -> np.ndarray:
     """Colours (..., 3) of the mouth band (beta = 0 top, 1 bottom) at lateral ``x``.
 
@@ -281,6 +320,7 @@ def mouth_interior(
             open mouth shows about 0.45 to 0.66 of it: the upper row is drawn just behind the
             upper lip (0.43 to 0.50), the lower one just behind the lower lip (0.60 to 0.67),
             both along a dental arch that recedes and darkens toward the mouth corners.
+        lip_rgb: the actor's lip colour (the inner lips are 0.85 of it).
     """
     shape = np.broadcast_shapes(np.shape(beta), np.shape(x))
     dtype = np.result_type(beta, x)
@@ -306,7 +346,7 @@ def mouth_interior(
             rows.append((cover.astype(dtype), (TEETH * shade).astype(dtype), arch_shade))
     lip = np.broadcast_to((beta < upper_teeth[0]) | (beta > lower_teeth[1]), shape)
     wall, throat = MOUTH_WALL * wall_shade, (THROAT * throat_shade).astype(dtype)
-    tongue_c, lip_c = (TONGUE * tongue_shade).astype(dtype), LIP * 0.85
+    tongue_c, lip_c = (TONGUE * tongue_shade).astype(dtype), lip_rgb * 0.85
     out = np.empty((3,) + shape, dtype=dtype)  # channel-first: whole-plane arithmetic
     for c in range(3):
         col = out[c]
@@ -335,7 +375,7 @@ def mouth_band_masks(tex: SkinTexels) -> tuple[np.ndarray, np.ndarray]:
     return corner, inside
 
 
-def _ears(img: np.ndarray, size: int) -> None:
+def _ears(img: np.ndarray, size: int, skin: np.ndarray) -> None:
     for u0, v0, u1, v1 in mesh.EAR_CHARTS.values():
         x0, y0, x1, y1 = (round(c * size) for c in (u0, v0, u1, v1))
         yy, xx = np.mgrid[y0:y1, x0:x1]
@@ -343,16 +383,19 @@ def _ears(img: np.ndarray, size: int) -> None:
         up = 1 - (yy + 0.5 - y0) / (y1 - y0) * 2
         rho = np.hypot(fwd, up)
         shade = 1.0 - 0.22 * np.exp(-0.5 * (rho / 0.4) ** 2) + 0.06 * (rho > 0.8)
-        img[y0:y1, x0:x1] = SKIN * 0.97 * shade[..., None]
+        img[y0:y1, x0:x1] = skin * 0.97 * shade[..., None]
 
 
-def paint_atlas(size: int, seed: int = 7, eye_closure: float = 0.0) -> np.ndarray:
+def paint_atlas(
+    size: int, seed: int = 7, eye_closure: float = 0.0, palette: Palette = DEFAULT_PALETTE
+) -> np.ndarray:
     """Paint the (size, size, 4) uint8 RGBA atlas. Deterministic for a given seed.
 
     Args:
         size: atlas width and height in pixels.
         seed: seed of the skin and hair noise.
         eye_closure: 0 paints open eyes (the static atlas), 1 closed lids (a blink texture).
+        palette: the actor's colours (default: the default actor's).
     """
     rng = np.random.default_rng(seed)
     tex = skin_texels(size)
@@ -360,19 +403,19 @@ def paint_atlas(size: int, seed: int = 7, eye_closure: float = 0.0) -> np.ndarra
     P, x, y = tex.phi, tex.x, tex.y
 
     img = np.empty((size, size, 3))
-    img[...] = SKIN
+    img[...] = palette.rgb("skin")
     skin = img[:rows]
     skin *= _skin_grain(P.shape, rng)[..., None]
     skin *= (1.0 - 0.08 * sf.smoothstep(0.72, 0.85, tex.t))[..., None]  # the neck a little shaded
-    _face(skin, x, y, tex.front, eye_closure)
+    _face(skin, x, y, tex.front, eye_closure, palette)
     edge = y - sf.hairline(P) + 0.004 * _noise(P.shape, (8, 64), rng)
     strands = 1.0 + 0.18 * _noise(P.shape, (10, 220), rng) + 0.08 * _noise(P.shape, (40, 512), rng)
-    _blend(skin, HAIR * strands[..., None], _soft(-edge, 0.004))
+    _blend(skin, palette.rgb("hair") * strands[..., None], _soft(-edge, 0.004))
     # Inside the mouth band: interior between the mouth corners, skin beside it.
     corner, inside = mouth_band_masks(tex)
-    skin[corner] = LIP * 0.8
-    skin[inside] = mouth_interior(tex.band, x)[inside]
-    _ears(img, size)
+    skin[corner] = palette.rgb("lip") * 0.8
+    skin[inside] = mouth_interior(tex.band, x, lip_rgb=palette.rgb("lip"))[inside]
+    _ears(img, size, palette.rgb("skin"))
     out = np.empty((size, size, 4), dtype=np.uint8)
     out[..., :3] = np.clip(np.round(img), 0, 255).astype(np.uint8)
     out[..., 3] = 255

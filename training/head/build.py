@@ -20,6 +20,7 @@ from training.head import atlas as atlas_mod
 from training.head import mesh
 from training.head import surface as sf
 from training.head.expressions import EXPRESSION_NAMES, expression_deltas
+from training.head.identity import DEFAULT_IDENTITY, Identity
 
 ATLAS_SIZE = 1024
 #: Rectangles are snapped outward to this many atlas pixels, so crops have tidy sizes.
@@ -86,8 +87,13 @@ def texture_rects() -> tuple[UVRect, UVRect]:
     return mouth, eyes
 
 
-def build_head() -> tuple[HeadModel, np.ndarray, PCAReport]:
+def build_head(identity: Identity = DEFAULT_IDENTITY) -> tuple[HeadModel, np.ndarray, PCAReport]:
     """Build the head model and its (H, W, 4) uint8 atlas. Deterministic.
+
+    Args:
+        identity: the actor (``training.head.identity``); the default is the default actor.
+            Expressions are built on the default face and carried over, so every actor has the
+            same blendshapes.
 
     Returns:
         ``(head, atlas, pca_report)``.
@@ -96,6 +102,9 @@ def build_head() -> tuple[HeadModel, np.ndarray, PCAReport]:
     normals = vertex_normals(g.vertices, g.faces, g.weld)
     deltas = expression_deltas(g, normals)
     basis, expr_to_b, report = pca_blendshapes(deltas)
+    if not identity.is_default:
+        g.vertices = identity.deform(g.vertices)
+        normals = vertex_normals(g.vertices, g.faces, g.weld)
     # First-order normal change per unit weight, from a finite step of each blendshape.
     step = 0.25
     dn = np.stack(
@@ -121,7 +130,7 @@ def build_head() -> tuple[HeadModel, np.ndarray, PCAReport]:
         eyes_rect=eyes_rect,
         atlas_size=(ATLAS_SIZE, ATLAS_SIZE),
     )
-    atlas = atlas_mod.paint_atlas(ATLAS_SIZE)
+    atlas = atlas_mod.paint_atlas(ATLAS_SIZE, palette=identity.palette)
     return head, atlas, report
 
 
@@ -132,14 +141,15 @@ def default_camera(size: int = 512) -> PinholeCamera:
     )
 
 
-def write_head(out_dir: str | Path) -> tuple[Path, Path, PCAReport]:
+def write_head(out_dir: str | Path, identity: Identity = DEFAULT_IDENTITY
+               ) -> tuple[Path, Path, PCAReport]:  # fmt: skip
     """Write ``head/mesh.npz`` and ``textures/atlas.png`` under ``out_dir`` (bundle layout)."""
     from PIL import Image
 
     out = Path(out_dir)
     (out / "head").mkdir(parents=True, exist_ok=True)
     (out / "textures").mkdir(parents=True, exist_ok=True)
-    head, atlas, report = build_head()
+    head, atlas, report = build_head(identity)
     mesh_path, atlas_path = out / "head" / "mesh.npz", out / "textures" / "atlas.png"
     head.save_npz(mesh_path)
     Image.fromarray(atlas, "RGBA").save(atlas_path, optimize=True)

@@ -171,7 +171,7 @@ def face_relief(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 #: Hair stands this far off the scalp (metres), fading in over 2 cm above the hairline.
 HAIR_VOLUME = 0.009
-_HAIR_CENTER = np.array([0.0, 0.015, -0.01])
+HAIR_CENTER = np.array([0.0, 0.015, -0.01])
 
 
 def surface_point(phi: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -181,7 +181,7 @@ def surface_point(phi: np.ndarray, t: np.ndarray) -> np.ndarray:
     p = p + np.stack([np.zeros_like(dz), np.zeros_like(dz), dz], axis=-1)
     hl = hairline(phi)
     hair = HAIR_VOLUME * smoothstep(hl - 0.004, hl + 0.02, p[..., 1])
-    radial = p - _HAIR_CENTER
+    radial = p - HAIR_CENTER
     radial /= np.maximum(np.linalg.norm(radial, axis=-1, keepdims=True), 1e-9)
     return p + hair[..., None] * radial
 

@@ -1,0 +1,103 @@
+"""The fit of pose, b and the actor's proportions to landmarks, on the development actor's truth.
+
+Landmarks here are the true vertices projected through the true cameras (plus noise where
+said): a test of the solver and its robustness, not of a detector."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from avatar_runtime.render.camera import rotation_matrix
+from avatar_runtime.render.head import HeadModel
+from training.capture.fit import FitConfig, fit_take, undistort_points
+from training.capture.format import CameraCalibration
+
+
+@pytest.fixture(scope="module")
+def problem(shoot, head):
+    """True cameras, true head and params of actor 1, and ~100 face vertices as landmarks."""
+    _, truth, _ = shoot
+    cams = {n: CameraCalibration.model_validate(c).camera()
+            for n, c in json.loads((truth / "cameras.json").read_text())["cameras"].items()}
+    true_head = HeadModel.load_npz(truth / "head" / "mesh.npz")
+    params = np.load(truth / "takes" / "take1" / "params.npz")
+    part = np.asarray(head.part_names)[head.part]
+    face = np.flatnonzero(np.isin(part, ("face", "nose", "lips")) & (head.vertices[:, 2] > 0.06))
+    idx = face[:: max(1, len(face) // 100)]
+    return cams, true_head, params, idx
+
+
+def _observe(cams, true_head, params, idx, frames):
+    local = true_head.vertices[idx][None] + np.einsum(
+        "tk,kpd->tpd", params["b"][frames], true_head.blendshapes[:, idx])
+    out = {}
+    for name, cam in cams.items():
+        pts = np.stack([cam.project(local[i] @ rotation_matrix(p[:3]).T + p[3:])
+                        for i, p in enumerate(params["pose"][frames])])
+        out[name] = pts
+    return out
+
+
+def _errors(result, params, frames):
+    rot = [np.degrees(np.linalg.norm(_log(rotation_matrix(a) @ rotation_matrix(b).T)))
+           for a, b in zip(result.pose[:, :3], params["pose"][frames, :3], strict=True)]
+    b_rmse = float(np.sqrt(np.mean((result.b - params["b"][frames]) ** 2)))
+    t_mm = np.linalg.norm(result.pose[:, 3:] - params["pose"][frames, 3:], axis=1) * 1000
+    return float(np.max(rot)), b_rmse, float(np.max(t_mm))
+
+
+def _log(r):
+    angle = np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))
+    return np.array([angle])
+
+
+def test_noiseless_multiview_landmarks_fit_tightly(problem, head) -> None:
+    cams, true_head, params, idx = problem
+    frames = np.arange(0, 40)
+    result = fit_take(cams, _observe(cams, true_head, params, idx, frames), head, idx)
+    rot, b_rmse, t_mm = _errors(result, params, frames)
+    assert rot < 0.3 and b_rmse < 0.05 and t_mm < 2.0, (rot, b_rmse, t_mm)
+    assert np.nanmax(result.rms_px) < 0.5
+
+
+def test_noisy_and_missing_landmarks_degrade_within_a_bound_and_never_to_nan(problem, head):
+    cams, true_head, params, idx = problem
+    frames = np.arange(0, 40)
+    rng = np.random.default_rng(0)
+    obs = _observe(cams, true_head, params, idx, frames)
+    for name in obs:
+        obs[name] = obs[name] + rng.normal(0, 0.5, obs[name].shape)  # 1.3 px at 256 px
+        obs[name][rng.random(obs[name].shape[:2]) < 0.2] = np.nan  # 20 % of points unseen
+        obs[name][rng.random(obs[name].shape[:2]) < 0.02] += 15.0  # outliers, 15 px off
+        obs[name][17] = np.nan  # a frame without a face in any view
+    result = fit_take(cams, obs, head, idx, config=FitConfig())
+    assert np.isfinite(result.pose).all() and np.isfinite(result.b).all()
+    rot, b_rmse, t_mm = _errors(result, params, frames)
+    assert rot < 1.5 and b_rmse < 0.3 and t_mm < 5.0, (rot, b_rmse, t_mm)  # at 96 px
+    assert np.isnan(result.rms_px[17])
+
+
+def test_one_camera_is_enough_for_the_pose(problem, head) -> None:
+    cams, true_head, params, idx = problem
+    frames = np.arange(0, 30)
+    one = {"cam1": cams["cam1"]}
+    result = fit_take(one, _observe(one, true_head, params, idx, frames), head, idx)
+    rot, _, _ = _errors(result, params, frames)
+    assert rot < 2.0
+
+
+def test_undistort_inverts_opencv_distortion() -> None:
+    k = np.array([[300.0, 0, 128], [0, 300.0, 128], [0, 0, 1]])
+    dist = np.array([-0.2, 0.05, 0.001, -0.002, 0.01])
+    xy = np.random.default_rng(1).uniform(-0.4, 0.4, (50, 2))
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = 1 + dist[0] * r2 + dist[1] * r2**2 + dist[4] * r2**3
+    xd = x * radial + 2 * dist[2] * x * y + dist[3] * (r2 + 2 * x * x)
+    yd = y * radial + dist[2] * (r2 + 2 * y * y) + 2 * dist[3] * x * y
+    distorted = np.stack([xd * 300 + 128, yd * 300 + 128], 1)
+    back = undistort_points(distorted, k, dist)
+    assert np.abs(back - np.stack([x * 300 + 128, y * 300 + 128], 1)).max() < 1e-3

@@ -1,0 +1,135 @@
+"""The capture folder: the synthetic shoot writes one, the reader takes it, and refuses bad ones."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import wave
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from training.capture.format import CaptureError, CaptureFolder
+from training.capture.synth import TAKES
+from training.evaluate.hidden import HIDDEN_DIR
+from training.head.identity import DEV_ACTOR
+
+
+def _copy(shoot, tmp_path: Path) -> Path:
+    dst = tmp_path / "capture"
+    shutil.copytree(shoot[0], dst)
+    return dst
+
+
+def test_the_shoot_is_a_capture_folder_with_its_truth_apart(shoot) -> None:
+    capture, truth, summary = shoot
+    folder = CaptureFolder(capture)
+    n = TAKES["tiny"][0]
+    assert folder.fps == 25 and set(folder.cameras) == {"cam1", "cam2"}
+    take = folder.takes["take1"]
+    assert take.n_frames == n and len(take.transcript.split()) >= 4
+    with wave.open(str(take.audio)) as w:
+        assert abs(w.getnframes() / w.getframerate() - n / 25) < 1e-3
+        pcm = np.frombuffer(w.readframes(w.getnframes()), np.int16)
+    assert np.abs(pcm).max() > 1000  # it speaks
+    frames = take.frames("cam1")
+    assert frames.shape == (n, 96, 96, 3) and frames.std() > 10
+    assert folder.background("cam1").shape == (96, 96, 3)
+    # nothing of the truth is in the capture folder; the truth has it all
+    names = {p.name for p in capture.rglob("*")}
+    assert not names & {HIDDEN_DIR, "params.npz", "identity.json", "mesh.npz", "mouth.npy"}
+    assert (truth / HIDDEN_DIR / "take1.npz").is_file()
+    params = np.load(truth / "takes" / "take1" / "params.npz")
+    assert params["b"].shape == (n, 6) and params["pose"].shape == (n, 6)
+    assert summary["identity"]["seed"] == DEV_ACTOR
+
+
+def test_the_recorded_calibration_is_a_little_off_the_truth(shoot) -> None:
+    capture, truth, _ = shoot
+    rec = json.loads((capture / "cameras.json").read_text())["cameras"]
+    true = json.loads((truth / "cameras.json").read_text())["cameras"]
+    for name in rec:
+        r_err = np.asarray(rec[name]["R"]) @ np.asarray(true[name]["R"]).T
+        angle = np.degrees(np.arccos(np.clip((np.trace(r_err) - 1) / 2, -1, 1)))
+        t_err = np.linalg.norm(np.subtract(rec[name]["t"], true[name]["t"]))
+        assert 0.0 < angle < 1.0 and 0.0 < t_err < 0.01
+        assert rec[name]["K"] != true[name]["K"]
+
+
+def test_the_mouth_moves_with_the_sound(shoot) -> None:
+    """espeak's timing drives the motion: the jaw opens while the audio is loud."""
+    capture, truth, _ = shoot
+    with wave.open(str(capture / "takes" / "take1" / "audio.wav")) as w:
+        sr = w.getframerate()
+        pcm = np.frombuffer(w.readframes(w.getnframes()), np.int16).astype(np.float64)
+    hop = sr // 25
+    energy = np.array([np.sqrt(np.mean(pcm[i * hop:(i + 1) * hop] ** 2) + 1e-9)
+                       for i in range(len(pcm) // hop)])  # fmt: skip
+    vis = np.load(truth / "takes" / "take1" / "params.npz")["visemes"][: len(energy)]
+    loud = energy > 0.1 * energy.max()
+    assert (vis[loud] != 0).mean() > 0.8 and (vis[~loud] == 0).mean() > 0.5
+
+
+@pytest.mark.parametrize(("breakage", "match"), [
+    (lambda d: (d / "cameras.json").unlink(), "cameras.json is missing"),
+    (lambda d: (d / "cameras.json").write_text("{"), "cameras.json is not UTF-8 JSON"),
+    (lambda d: _edit(d, lambda c: c["cam1"].__setitem__("K", [[1, 0, 0], [0, 1, 0], [0, 0, 2]])),
+     r"cameras.json: cameras.cam1.K: K must be"),
+    (lambda d: _edit(d, lambda c: c["cam2"].__setitem__("R", (2 * np.eye(3)).tolist())),
+     r"cameras.cam2.R: R is not a rotation"),
+    (lambda d: _edit(d, lambda c: c["cam1"].__setitem__("dist", [0.1, 0.0, 0.0])),
+     r"cameras.cam1.dist: dist has 3 coefficients"),
+    (lambda d: _edit(d, lambda c: c["cam1"].__setitem__("image_size", [128, 96])),
+     r"cam1.mp4 is 96x96 but cameras.json gives cam1 image_size 128x96"),
+    (lambda d: _edit(d, lambda c: c.pop("cam2")), "which cameras.json does not calibrate"),
+    (lambda d: _edit(d, lambda c: c.__setitem__("cam9", c["cam1"])), "no video of camera"),
+    (lambda d: (d / "takes" / "take1" / "transcript.txt").unlink(), "transcript.txt is missing"),
+    (lambda d: (d / "takes" / "take1" / "transcript.txt").write_bytes(b"\xff\xfe"),
+     "not UTF-8 text"),
+    (lambda d: (d / "takes" / "take1" / "audio.wav").unlink(), "needs one audio file"),
+    (lambda d: (d / "takes" / "take1" / "cam2.mp4").write_bytes(b"not a video"),
+     "cam2.mp4 is not a video PyAV can read"),
+    (lambda d: (d / "capture.json").write_text('{"fps": 0}'), r"capture.json: fps: "),
+    (lambda d: shutil.rmtree(d / "takes"), "holds no take directories"),
+])  # fmt: skip
+def test_a_bad_capture_folder_is_refused_naming_the_file_and_field(shoot, tmp_path, breakage,
+                                                                   match) -> None:  # fmt: skip
+    d = _copy(shoot, tmp_path)
+    breakage(d)
+    with pytest.raises(CaptureError, match=match):
+        CaptureFolder(d)
+
+
+def test_cameras_whose_frame_counts_differ_are_refused(shoot, tmp_path) -> None:
+    from avatar_runtime.media import write_video
+
+    d = _copy(shoot, tmp_path)
+    write_video(d / "takes" / "take1" / "cam2.mp4", np.zeros((10, 96, 96, 4), np.uint8),
+                codec="h264", overwrite=True)  # fmt: skip
+    with pytest.raises(CaptureError, match="frame counts differ"):
+        CaptureFolder(d)
+
+
+def test_a_webcam_capture_is_the_same_format_with_one_camera(shoot, tmp_path) -> None:
+    d = _copy(shoot, tmp_path)
+    _edit(d, lambda c: c.pop("cam2"))
+    (d / "takes" / "take1" / "cam2.mp4").unlink()
+    frames_dir = d / "takes" / "take1" / "cam1"
+    frames_dir.mkdir()
+    from PIL import Image
+
+    for k in range(3):  # an image sequence instead of a video
+        Image.fromarray(np.full((96, 96, 3), 40 * k, np.uint8)).save(frames_dir / f"{k:04d}.png")
+    (d / "takes" / "take1" / "cam1.mp4").unlink()
+    folder = CaptureFolder(d)
+    assert list(folder.cameras) == ["cam1"] and folder.takes["take1"].n_frames == 3
+    assert folder.takes["take1"].frames("cam1").shape == (3, 96, 96, 3)
+
+
+def _edit(root: Path, change) -> None:
+    path = root / "cameras.json"
+    data = json.loads(path.read_text())
+    change(data["cameras"])
+    path.write_text(json.dumps(data))
+

@@ -1,0 +1,260 @@
+"""Fits the head model to a take's landmarks: the actor's shape once, then per frame pose and b.
+
+The model of a landmark ``j`` seen by camera ``c`` in frame ``f``::
+
+    X_j = V_j + sum_q s_q S_qj + sum_k b_fk B_kj        head coordinates (metres)
+    u_cfj = project_c(R(r_f) X_j + t_f)                   pixels (undistorted)
+
+``V`` are the template's neutral vertices (the default actor's), ``S`` the identity basis (the
+derivative of ``Identity.deform`` at the default face, one column per proportion, scaled so one
+unit is the identity range's half width), ``B`` the 6 PCA blendshapes and ``(r_f, t_f)`` the pose
+T. The unknowns are ``s`` (shared by every frame) and per frame ``(r_f, t_f, b_f)``, solved
+together by ``scipy.optimize.least_squares`` (trust-region reflective, a sparse Jacobian) on:
+
+* the reprojection error in pixels of a 256-pixel-wide image (``REFERENCE_WIDTH``: so the
+  weights below mean the same at any resolution), under a Huber loss of ``huber_px`` (a wrong
+  detection costs linearly, not quadratically);
+* a Gaussian prior on b (sd ``prior_b``) and on s (sd 1), and ``|s| <= SHAPE_BOUND``;
+* temporal smoothness: the frame-to-frame change of pose and b, in units of ``smooth_*``.
+
+Missing landmarks (NaN, or a frame with no face) drop out of the first term; a frame with none
+at all is held by the smoothness term between its neighbours, so the result is never NaN.
+Distortion is removed from the observed points first (``undistort_points``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+
+from avatar_runtime.render.camera import PinholeCamera
+from avatar_runtime.render.head import HeadModel
+
+#: Reprojection errors are measured in pixels of an image this wide.
+REFERENCE_WIDTH = 256.0
+#: |s| at most: the synthetic actors are drawn within 1 (a real face may lie a little beyond).
+SHAPE_BOUND = 2.0
+#: The proportions the fit estimates (``Identity`` fields; hair volume is not seen by landmarks).
+SHAPE_PARAMS = ("scale_x", "scale_y", "scale_z", "jaw", "cheeks", "nose", "brow", "lips",
+                "mouth_width", "chin")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    huber_px: float = 1.5
+    """Where the loss turns from quadratic to linear (pixels at ``REFERENCE_WIDTH``)."""
+    prior_b: float = 2.0
+    """Prior sd of each b (b has unit RMS over the expression set)."""
+    smooth_rot_deg: float = 3.0
+    """Frame-to-frame rotation change that costs as much as one pixel."""
+    smooth_t_mm: float = 5.0
+    smooth_b: float = 0.5
+    fit_shape: bool = True
+    robust_nfev: int = 30
+    """Evaluations of the robust (Huber) pass."""
+    outlier_px: float = 6.0
+    """After it, a landmark this far off (pixels at ``REFERENCE_WIDTH``) is dropped."""
+    max_nfev: int = 100
+    x_scale: str | float = "jac"
+    lsmr_tol: float = 1e-10
+    """LSMR tolerance of each trust-region step: a looser one (its default, 1e-6) stalled the
+    solver far from the optimum, 200 evaluations without converging."""
+
+
+@dataclass(frozen=True)
+class FitResult:
+    pose: np.ndarray
+    """(T, 6) float64 pose T per frame."""
+    b: np.ndarray
+    """(T, 6) float64 blendshape weights."""
+    shape: np.ndarray
+    """(len(SHAPE_PARAMS),) identity coefficients (units of ``shape_basis``)."""
+    rms_px: np.ndarray
+    """(T,) RMS reprojection error of each frame's landmarks (NaN where none were seen)."""
+    cost: float
+    nfev: int
+
+
+def shape_basis(template: HeadModel, vertices: np.ndarray) -> np.ndarray:
+    """(Q, P, 3) identity basis at ``vertices`` (indices into the template): the change of
+    ``Identity.deform`` per unit of each of ``SHAPE_PARAMS``, a unit being half the range the
+    synthetic actors are drawn from."""
+    from dataclasses import replace
+
+    from training.head.identity import DEFAULT_IDENTITY, SCALE_RANGES, SHAPE_RANGES
+
+    ranges = SHAPE_RANGES | dict(zip(("scale_x", "scale_y", "scale_z"), SCALE_RANGES,
+                                     strict=True))  # fmt: skip
+    base = template.vertices[vertices].astype(np.float64)
+    out = np.empty((len(SHAPE_PARAMS), len(vertices), 3))
+    for q, name in enumerate(SHAPE_PARAMS):
+        lo, hi = ranges[name]
+        step = (hi - lo) / 2
+        if name.startswith("scale_"):
+            axis = "xyz".index(name[-1])
+            scale = [1.0, 1.0, 1.0]
+            scale[axis] += step
+            ident = replace(DEFAULT_IDENTITY, scale=tuple(scale))
+        else:
+            ident = replace(DEFAULT_IDENTITY, **{name: step})
+        out[q] = ident.deform(base) - base
+    return out
+
+
+def undistort_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray,
+                     iterations: int = 8) -> np.ndarray:  # fmt: skip
+    """Pixels ``(..., 2)`` with OpenCV's lens distortion removed (fixed-point iteration)."""
+    dist = np.asarray(dist, dtype=np.float64)
+    if not dist.any():
+        return np.asarray(points, dtype=np.float64)
+    d = np.zeros(8)
+    d[: len(dist)] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = d
+    fx, fy, cx, cy = K[0][0], K[1][1], K[0][2], K[1][2]
+    xd = (points[..., 0] - cx) / fx
+    yd = (points[..., 1] - cy) / fy
+    x, y = xd.copy(), yd.copy()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = (xd - dx) / radial, (yd - dy) / radial
+    return np.stack([x * fx + cx, y * fy + cy], axis=-1)
+
+
+def _rodrigues(r: np.ndarray) -> np.ndarray:
+    """(T, 3) rotation vectors -> (T, 3, 3) matrices."""
+    theta = np.linalg.norm(r, axis=1)[:, None, None]
+    k = r / np.maximum(theta[:, :, 0], 1e-12)
+    kx = np.zeros((len(r), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    small = theta < 1e-9
+    s, c = np.where(small, theta, np.sin(theta)), np.where(small, 1.0, 1 - np.cos(theta))
+    return np.eye(3)[None] + s * kx + c * (kx @ kx)
+
+
+def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
+             template: HeadModel, vertices: np.ndarray, *, config: FitConfig = FitConfig(),
+             init_pose: np.ndarray | None = None) -> FitResult:  # fmt: skip
+    """Fit one take (module docstring).
+
+    Args:
+        cameras: name -> camera (the recorded calibration).
+        observed: name -> (T, P, 2) undistorted landmark pixels, NaN where not seen.
+        template: the head model whose neutral, blendshapes and identity basis are fitted.
+        vertices: (P,) template vertex of each landmark.
+        init_pose: (T, 6) or (6,) start; default: facing the cameras at the world origin.
+    """
+    names = [n for n in cameras if n in observed]
+    if not names:
+        raise ValueError("no camera has landmarks")
+    n_frames, n_points = observed[names[0]].shape[:2]
+    vertices = np.asarray(vertices, dtype=np.int64)
+    base = template.vertices[vertices].astype(np.float64)  # (P, 3)
+    blend = template.blendshapes[:, vertices].astype(np.float64)  # (6, P, 3)
+    basis = shape_basis(template, vertices) if config.fit_shape else np.zeros((0, n_points, 3))
+    q = len(basis)
+    obs = np.stack([observed[n] for n in names]).astype(np.float64)  # (C, T, P, 2)
+    seen = np.isfinite(obs).all(axis=-1)  # (C, T, P)
+    obs = np.where(seen[..., None], obs, 0.0)
+    cams = [cameras[n] for n in names]
+    rot = np.stack([c.rotation for c in cams])  # (C, 3, 3)
+    trans = np.stack([c.translation for c in cams])  # (C, 3)
+    focal = np.array([[c.fx, c.fy] for c in cams])
+    centre = np.array([[c.cx, c.cy] for c in cams])
+    widths = np.array([c.width for c in cams], dtype=np.float64)
+    unit = (REFERENCE_WIDTH / widths)[:, None, None, None]  # (C, 1, 1, 1)
+    per = 12
+    rot_unit = np.radians(config.smooth_rot_deg)
+
+    def unpack(x: np.ndarray):
+        frames = x[: n_frames * per].reshape(n_frames, per)
+        return frames[:, :6], frames[:, 6:], x[n_frames * per :]
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        pose, b, s = unpack(x)
+        local = base[None] + np.einsum("tk,kpd->tpd", b, blend)  # (T, P, 3)
+        if q:
+            local = local + np.einsum("q,qpd->pd", s, basis)[None]
+        world = np.einsum("tij,tpj->tpi", _rodrigues(pose[:, :3]), local) + pose[:, None, 3:]
+        cam = np.einsum("cij,tpj->ctpi", rot, world) + trans[:, None, None]
+        z = np.maximum(cam[..., 2:], 1e-6)
+        uv = cam[..., :2] / z * focal[:, None, None] + centre[:, None, None]
+        reproj = np.where(seen[..., None], (uv - obs) * unit, 0.0).reshape(-1)
+        d_pose = np.diff(pose, axis=0)
+        smooth = np.concatenate([(d_pose[:, :3] / rot_unit).reshape(-1),
+                                 (d_pose[:, 3:] / (config.smooth_t_mm / 1000)).reshape(-1),
+                                 (np.diff(b, axis=0) / config.smooth_b).reshape(-1)])  # fmt: skip
+        return np.concatenate([reproj, (b / config.prior_b).reshape(-1), s, smooth])
+
+    x0 = np.zeros(n_frames * per + q)
+    start = _initial_pose(init_pose, n_frames, cams)
+    x0[: n_frames * per].reshape(n_frames, per)[:, :6] = start
+    sparsity = _sparsity(len(names), n_frames, n_points, q)
+    lower = np.full_like(x0, -np.inf)
+    lower[n_frames * per :] = -SHAPE_BOUND
+    n_reproj = len(names) * n_frames * n_points * 2
+
+    def solve(x_start: np.ndarray, loss: str, nfev: int):
+        return least_squares(residuals, x_start, jac_sparsity=sparsity, loss=loss,
+                             bounds=(lower, -lower), f_scale=config.huber_px, max_nfev=nfev,
+                             x_scale=config.x_scale, method="trf", tr_solver="lsmr",
+                             tr_options={"atol": config.lsmr_tol, "btol": config.lsmr_tol})
+    # Robust first; then the points it found to be outliers drop out, and plain least squares
+    # converges in a few quadratic steps where the Huber loss alone crawls.
+    sol = solve(x0, "huber", config.robust_nfev)
+    err = np.linalg.norm(residuals(sol.x)[:n_reproj].reshape(len(names), n_frames, n_points, 2),
+                         axis=-1)  # fmt: skip
+    seen &= err <= config.outlier_px
+    sol = solve(sol.x, "linear", config.max_nfev)
+    pose, b, s = unpack(sol.x)
+    r = residuals(sol.x)[:n_reproj].reshape(
+        len(names), n_frames, n_points, 2) / unit  # fmt: skip
+    sq = (r**2).sum(-1)
+    count = seen.sum(axis=(0, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(np.where(seen, sq, 0.0).sum(axis=(0, 2)) / count)
+    rms[count == 0] = np.nan
+    return FitResult(pose.copy(), b.copy(), s.copy(), rms, float(sol.cost), int(sol.nfev))
+
+
+def _initial_pose(init: np.ndarray | None, n_frames: int, cams: list[PinholeCamera]) -> np.ndarray:
+    if init is not None:
+        return np.broadcast_to(np.asarray(init, dtype=np.float64), (n_frames, 6))
+    return np.zeros((n_frames, 6))
+
+
+def _sparsity(n_cams: int, n_frames: int, n_points: int, q: int):
+    """Which unknowns each residual depends on (for the finite-difference Jacobian)."""
+    per = 12
+    n_x = n_frames * per + q
+    rows = n_cams * n_frames * n_points * 2 + n_frames * 6 + q + (n_frames - 1) * 12
+    m = lil_matrix((rows, n_x), dtype=np.int8)
+    r = 0
+    for _c in range(n_cams):
+        for t in range(n_frames):
+            block = n_points * 2
+            m[r : r + block, t * per : (t + 1) * per] = 1
+            if q:
+                m[r : r + block, n_frames * per :] = 1
+            r += block
+    for t in range(n_frames):
+        for k in range(6):
+            m[r, t * per + 6 + k] = 1
+            r += 1
+    for k in range(q):
+        m[r, n_frames * per + k] = 1
+        r += 1
+    for cols in (range(0, 3), range(3, 6), range(6, 12)):  # rotation, translation, b
+        for t in range(n_frames - 1):
+            for k in cols:
+                m[r, t * per + k] = 1
+                m[r, (t + 1) * per + k] = 1
+                r += 1
+    assert r == rows
+    return m.tocsr()
