@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install system-packages test test-packages lint audit soak fuzz-long ramp image \
+.PHONY: install system-packages test test-packages landmarks-env lint audit soak fuzz-long ramp image \
 	schemathesis-long serve bench-server head render-head bench-raster face bench-face animation \
 	bench-animation renderer bench-renderer avatar bench clean
 
@@ -29,8 +29,18 @@ $(STAMP): pyproject.toml
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
-test: install test-packages
+test: install test-packages landmarks-env
 	$(BIN)/python -m pytest
+
+# The face-landmark tool's own venv (MediaPipe 0.10.21 needs protobuf < 5; docs/capture.md).
+LM_VENV := .venv-landmarks
+LM_STAMP := $(LM_VENV)/.installed
+landmarks-env: $(LM_STAMP)
+$(LM_STAMP): tools/landmarks/requirements.txt tools/landmarks/mediapipe.txt
+	@test -x $(LM_VENV)/bin/python || $(PYTHON) -m venv $(LM_VENV)
+	$(LM_VENV)/bin/pip install -q -r tools/landmarks/requirements.txt
+	$(LM_VENV)/bin/pip install -q --no-deps -r tools/landmarks/mediapipe.txt
+	@touch $@
 
 # chromium for the browser test: only for tests, so not in apt-packages.txt (the images' list).
 test-packages:

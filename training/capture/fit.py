@@ -140,7 +140,8 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
 
 def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
              template: HeadModel, vertices: np.ndarray, *, config: FitConfig = FitConfig(),
-             init_pose: np.ndarray | None = None) -> FitResult:  # fmt: skip
+             init_pose: np.ndarray | None = None,
+             weights: np.ndarray | None = None) -> FitResult:  # fmt: skip
     """Fit one take (module docstring).
 
     Args:
@@ -149,6 +150,7 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
         template: the head model whose neutral, blendshapes and identity basis are fitted.
         vertices: (P,) template vertex of each landmark.
         init_pose: (T, 6) or (6,) start; default: facing the cameras at the world origin.
+        weights: (P,) weight of each landmark's reprojection error (default 1).
     """
     names = [n for n in cameras if n in observed]
     if not names:
@@ -169,6 +171,8 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     centre = np.array([[c.cx, c.cy] for c in cams])
     widths = np.array([c.width for c in cams], dtype=np.float64)
     unit = (REFERENCE_WIDTH / widths)[:, None, None, None]  # (C, 1, 1, 1)
+    if weights is not None:
+        unit = unit * np.asarray(weights, dtype=np.float64)[None, None, :, None]  # (C, 1, P, 1)
     per = 12
     rot_unit = np.radians(config.smooth_rot_deg)
 
