@@ -70,3 +70,22 @@ def test_a_missing_environment_says_what_to_run(monkeypatch, tmp_path) -> None:
 def test_the_tool_refuses_bad_input(detector) -> None:
     with pytest.raises(ValueError, match="uint8"):
         detector.detect(np.zeros((1, 8, 8, 3), np.float32))
+
+
+def test_a_single_photo_fits_the_head_to_a_real_face(detector, head, tmp_path) -> None:
+    """Grace Hopper, looking about straight at the camera: the head lands on her landmarks
+    (every mapped point, not a chosen few) and faces the camera."""
+    import matplotlib.cbook as cbook
+    from PIL import Image
+
+    from training.capture.photo_fit import fit_photo, overlay
+
+    with cbook.get_sample_data("grace_hopper.jpg") as f, Image.open(f) as im:
+        photo = np.asarray(im.convert("RGB"))
+    cam, points, result, _ = fit_photo(photo, detector, head)
+    assert np.isfinite(result.pose).all() and np.isfinite(result.b).all()
+    face_px = float(np.ptp(points[:, 0]))
+    assert result.rms_px[0] < 0.03 * face_px, (result.rms_px[0], face_px)
+    assert abs(np.degrees(result.pose[0, 1])) < 25 and abs(np.degrees(result.pose[0, 0])) < 25
+    out = overlay(photo, cam, head, result, points, tmp_path / "fit.png")
+    assert out.stat().st_size > 10_000
