@@ -103,3 +103,21 @@ def test_tiny_take_is_silence_or_a_cut_sentence(frontend: TextFrontend) -> None:
         script = write_script(n, np.random.default_rng(n), frontend, lambda t: 1.0)
         assert script.phonemes[-1].end_s == n / FPS
         validate_intervals(script.phonemes, max_duration_s=n / FPS)
+
+
+def test_whole_sentences_are_never_cut_and_their_starts_are_on_the_timeline(frontend) -> None:
+    """A capture take's transcript must be what its audio says: with ``whole_sentences`` the
+    take ends in silence, and each sentence's start is where its phonemes begin."""
+    n = 125
+    for seed in range(5):
+        script = write_script(n, np.random.default_rng(seed), frontend, lambda t: 1.0, fps=FPS,
+                              whole_sentences=True)  # fmt: skip
+        assert script.phonemes[-1].phoneme == "sil"
+        assert len(script.starts) == len(script.sentences) >= 1
+        for text, start in zip(script.sentences, script.starts, strict=True):
+            spoken = frontend.run(text)
+            assert start + spoken.speech_s <= n / FPS + 1e-9  # it fits: nothing cut
+            first = next(p for p in spoken.phonemes if p.phoneme != "sil")
+            at = start + first.start_s
+            assert any(abs(p.start_s - at) < 1e-6 and p.phoneme == first.phoneme
+                       for p in script.phonemes)  # fmt: skip

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import coo_matrix
 
 from avatar_runtime.render.camera import PinholeCamera
 from avatar_runtime.render.head import HeadModel
@@ -234,31 +234,39 @@ def _initial_pose(init: np.ndarray | None, n_frames: int, cams: list[PinholeCame
 
 
 def _sparsity(n_cams: int, n_frames: int, n_points: int, q: int):
-    """Which unknowns each residual depends on (for the finite-difference Jacobian)."""
+    """Which unknowns each residual depends on (for the finite-difference Jacobian), built as
+    COO arrays: the reprojection rows of frame t touch its 12 unknowns and the q shape ones;
+    each prior row one unknown; each smoothness row the same unknown in frames t and t + 1."""
     per = 12
     n_x = n_frames * per + q
-    rows = n_cams * n_frames * n_points * 2 + n_frames * 6 + q + (n_frames - 1) * 12
-    m = lil_matrix((rows, n_x), dtype=np.int8)
-    r = 0
-    for _c in range(n_cams):
-        for t in range(n_frames):
-            block = n_points * 2
-            m[r : r + block, t * per : (t + 1) * per] = 1
-            if q:
-                m[r : r + block, n_frames * per :] = 1
-            r += block
-    for t in range(n_frames):
-        for k in range(6):
-            m[r, t * per + 6 + k] = 1
-            r += 1
+    block = n_points * 2
+    n_reproj = n_cams * n_frames * block
+    rows, cols = [], []
+    frame_of_row = np.tile(np.repeat(np.arange(n_frames), block), n_cams)  # (n_reproj,)
+    r = np.arange(n_reproj)
+    for k in range(per):
+        rows.append(r)
+        cols.append(frame_of_row * per + k)
     for k in range(q):
-        m[r, n_frames * per + k] = 1
-        r += 1
-    for cols in (range(0, 3), range(3, 6), range(6, 12)):  # rotation, translation, b
-        for t in range(n_frames - 1):
-            for k in cols:
-                m[r, t * per + k] = 1
-                m[r, (t + 1) * per + k] = 1
-                r += 1
-    assert r == rows
-    return m.tocsr()
+        rows.append(r)
+        cols.append(np.full(n_reproj, n_frames * per + k))
+    r0 = n_reproj
+    b_rows = r0 + np.arange(n_frames * 6)
+    rows.append(b_rows)
+    cols.append((np.arange(n_frames)[:, None] * per + 6 + np.arange(6)[None]).reshape(-1))
+    r0 += n_frames * 6
+    rows.append(r0 + np.arange(q))
+    cols.append(n_frames * per + np.arange(q))
+    r0 += q
+    t = np.arange(n_frames - 1)
+    for group in (range(0, 3), range(3, 6), range(6, 12)):  # rotation, translation, b
+        ks = np.asarray(group)
+        idx = (t[:, None] * per + ks[None]).reshape(-1)
+        rr = r0 + np.arange(len(idx))
+        rows += [rr, rr]
+        cols += [idx, idx + per]
+        r0 += len(idx)
+    n_rows = r0
+    rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
+    return coo_matrix((np.ones(len(rows_a), np.int8), (rows_a, cols_a)),
+                      shape=(n_rows, n_x)).tocsr()
