@@ -39,7 +39,7 @@ from training.capture.format import (
     CamerasFile,
 )
 from training.capture.spoken import SpokenFrontend, take_audio
-from training.data.build import SynthConfig
+from training.data.build import PRESETS, SynthConfig
 from training.data.capture import HAIR_STRAND, CaptureRig
 from training.data.motion import perform_take
 from training.data.rig import rig_cameras
@@ -49,7 +49,8 @@ from training.evaluate.hidden import write_hidden_styles
 from training.head.atlas import DEFAULT_PALETTE
 from training.head.identity import Identity
 
-#: Frames per take where the dataset preset's takes are too short for whole sentences.
+#: Frames per take where the dataset preset's takes are too short for whole sentences (used
+#: when the config's takes are the preset's own).
 TAKES = {"tiny": (125,)}
 #: The shoot's imperfections (module docstring): noise in grey levels, drifts as fractions.
 READ_NOISE, SHOT_NOISE = 1.5, 0.12
@@ -130,7 +131,9 @@ def synth_capture(
     cameras = rig_cameras(config.rig, config.size)
     if config.cameras is not None:
         cameras = {k: cameras[k] for k in config.cameras}
-    takes = TAKES.get(config.name, config.takes)
+    preset = PRESETS.get(config.name)
+    takes = TAKES.get(config.name, config.takes) if preset and config.takes == preset.takes \
+        else config.takes  # fmt: skip
     seeds = np.random.SeedSequence([config.seed, actor]).spawn(len(takes))
     shoot = Shoot(list(cameras), config.seed * 1000 + actor, max(takes), config.fps)
     hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
