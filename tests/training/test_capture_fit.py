@@ -42,16 +42,12 @@ def _observe(cams, true_head, params, idx, frames):
 
 
 def _errors(result, params, frames):
-    rot = [np.degrees(np.linalg.norm(_log(rotation_matrix(a) @ rotation_matrix(b).T)))
+    rot = [np.degrees(np.arccos(np.clip((np.trace(rotation_matrix(a) @ rotation_matrix(b).T)
+                                         - 1) / 2, -1, 1)))
            for a, b in zip(result.pose[:, :3], params["pose"][frames, :3], strict=True)]
     b_rmse = float(np.sqrt(np.mean((result.b - params["b"][frames]) ** 2)))
     t_mm = np.linalg.norm(result.pose[:, 3:] - params["pose"][frames, 3:], axis=1) * 1000
     return float(np.max(rot)), b_rmse, float(np.max(t_mm))
-
-
-def _log(r):
-    angle = np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))
-    return np.array([angle])
 
 
 def test_noiseless_multiview_landmarks_fit_tightly(problem, head) -> None:

@@ -11,7 +11,7 @@ from PIL import Image
 from avatar_runtime.render.head import HeadModel
 from training.data.textures import TexturePainter
 from training.head.build import build_head
-from training.head.identity import DEFAULT_IDENTITY, DEV_ACTOR, Identity, actor_identity
+from training.head.identity import DEFAULT_IDENTITY, DEV_ACTOR, Identity
 
 DEFAULT_BUNDLE = Path(__file__).resolve().parents[2] / "avatars" / "default"
 
@@ -31,7 +31,7 @@ def test_the_default_actor_is_the_shipped_bundles_head(head, atlas) -> None:
         assert np.allclose(getattr(head, name), getattr(shipped, name), rtol=1e-5, atol=1e-6), name
     png = np.asarray(Image.open(DEFAULT_BUNDLE / "textures" / "atlas.png").convert("RGBA"))
     assert np.array_equal(atlas, png)
-    assert actor_identity(None) is DEFAULT_IDENTITY and DEFAULT_IDENTITY.is_default
+    assert DEFAULT_IDENTITY.is_default and Identity().is_default
 
 
 def test_a_seed_draws_a_deterministic_identity() -> None:

@@ -63,8 +63,8 @@ def load_correspondence(scheme: str) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return keep, table[keep], np.minimum(1.0, WEIGHT_PX / np.maximum(residual, 1e-6))
 
 
-def _visible(head: HeadModel, world: np.ndarray, normals: np.ndarray, eye: np.ndarray,
-             uv: np.ndarray, depth: np.ndarray) -> np.ndarray:  # fmt: skip
+def _visible(world: np.ndarray, normals: np.ndarray, eye: np.ndarray, uv: np.ndarray,
+             depth: np.ndarray) -> np.ndarray:  # fmt: skip
     """Vertices facing the camera and not behind another (a z-buffer of 4 px cells)."""
     facing = np.einsum("vi,vi->v", normals, eye - world) > 0
     cell = np.floor(uv / 4).astype(np.int64)
@@ -114,7 +114,7 @@ def build_table(detector, head: HeadModel, atlas: np.ndarray) -> dict:
         normals = head.normals[cand] @ rot.T
         uv = cam.project(world)
         depth = (world @ cam.rotation.T + cam.translation)[:, 2]
-        vis = _visible(head, world, normals, eye, uv, depth)
+        vis = _visible(world, normals, eye, uv, depth)
         d = np.linalg.norm(found.points[v][:, None, :] - uv[None], axis=-1)  # (L, C)
         cost += np.where(vis[None], np.minimum(d, HIDDEN_PX), HIDDEN_PX)
     if views_used < 3:

@@ -197,8 +197,8 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
         return np.concatenate([reproj, (b / config.prior_b).reshape(-1), s, smooth])
 
     x0 = np.zeros(n_frames * per + q)
-    start = _initial_pose(init_pose, n_frames, cams)
-    x0[: n_frames * per].reshape(n_frames, per)[:, :6] = start
+    if init_pose is not None:
+        x0[: n_frames * per].reshape(n_frames, per)[:, :6] = init_pose  # broadcasts (6,)
     sparsity = _sparsity(len(names), n_frames, n_points, q)
     lower = np.full_like(x0, -np.inf)
     lower[n_frames * per :] = -SHAPE_BOUND
@@ -226,11 +226,6 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     rms[count == 0] = np.nan
     return FitResult(pose.copy(), b.copy(), s.copy(), rms, float(sol.cost), int(sol.nfev))
 
-
-def _initial_pose(init: np.ndarray | None, n_frames: int, cams: list[PinholeCamera]) -> np.ndarray:
-    if init is not None:
-        return np.broadcast_to(np.asarray(init, dtype=np.float64), (n_frames, 6))
-    return np.zeros((n_frames, 6))
 
 
 def _sparsity(n_cams: int, n_frames: int, n_points: int, q: int):

@@ -22,6 +22,7 @@ from avatar_runtime.errors import TextError
 from avatar_runtime.text.timings import TimedPhoneme
 from avatar_runtime.text.visemes import (
     ARPABET_TO_IPA,
+    ARPABET_VOWELS,
     VISEMES,
     ipa_to_arpabet,
     ipa_to_viseme,
@@ -36,7 +37,7 @@ def _viseme_arpabet() -> dict[int, str]:
     """Viseme ID -> the first ARPAbet phoneme (alphabetical) that has it, for fallbacks."""
     out: dict[int, str] = {}
     for arpa in sorted(ARPABET_TO_IPA):
-        out.setdefault(phoneme_to_viseme(arpa + ("0" if arpa[0] in "AEIOU" else "")), arpa)
+        out.setdefault(phoneme_to_viseme(arpa + ("0" if arpa in ARPABET_VOWELS else "")), arpa)
     return out
 
 
@@ -52,7 +53,7 @@ def to_arpabet(symbol: str) -> str:
         arpa = _BY_VISEME.get(vis)
         if arpa is None:
             raise TextError(f"no ARPAbet phoneme has viseme {VISEMES[vis]} ({symbol!r})") from None
-        if arpa[0] in "AEIOU":
+        if arpa in ARPABET_VOWELS:
             arpa += "1" if "ˈ" in symbol else "2" if "ˌ" in symbol else "0"
         return arpa
 

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from avatar_runtime.render.camera import rotation_matrix
 from training.capture.format import (
     AUDIO_STEM,
     BACKGROUNDS_DIR,
@@ -88,8 +89,6 @@ class Shoot:
         rng = np.random.default_rng([self._seed, 0x43414c, self._index[camera]])  # "CAL"
         f = 1.0 + rng.normal(0, CALIB_F_SD)
         dc = rng.normal(0, CALIB_C_PX * cam.width / 256, 2)
-        from avatar_runtime.render.camera import rotation_matrix
-
         err = rotation_matrix(np.radians(rng.normal(0, CALIB_ROT_DEG, 3)))
         noisy = replace(cam, fx=cam.fx * f, fy=cam.fy * f, cx=cam.cx + dc[0], cy=cam.cy + dc[1],
                         rotation=err @ cam.rotation,

@@ -88,7 +88,7 @@ class Identity:
 
     @property
     def is_default(self) -> bool:
-        return self.seed is None and self == DEFAULT_IDENTITY
+        return self == DEFAULT_IDENTITY
 
     @classmethod
     def from_seed(cls, seed: int) -> Identity:
@@ -134,7 +134,7 @@ class Identity:
 
         The default identity returns ``vertices`` itself (bit-identical by construction).
         """
-        if self == DEFAULT_IDENTITY:
+        if self.is_default:
             return vertices
         p = np.asarray(vertices, dtype=np.float64)
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
@@ -172,7 +172,3 @@ def _rgb(c: np.ndarray) -> tuple[float, float, float]:
 
 DEFAULT_IDENTITY = Identity()
 
-
-def actor_identity(actor: int | None) -> Identity:
-    """``DEFAULT_IDENTITY`` for None, else ``Identity.from_seed(actor)``."""
-    return DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
