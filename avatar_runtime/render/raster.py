@@ -33,6 +33,13 @@ if TYPE_CHECKING:
 #: The Debian packages that provide headless EGL (the same list as apt-packages.txt).
 EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri"
 
+#: The rasterizer's lighting (camera space, OpenCV axes): ``albedo * (AMBIENT + KEY * max(n.key,
+#: 0) + FILL * max(n.fill, 0)) + SPEC * max(n.h, 0) ** SPEC_POWER``. The texture stage
+#: (``training/capture/texture.py``) inverts it to take albedo from captured frames.
+KEY_DIR = np.array([-0.45, -0.55, -0.70]) / np.linalg.norm([-0.45, -0.55, -0.70])
+FILL_DIR = np.array([0.70, -0.10, -0.70]) / np.linalg.norm([0.70, -0.10, -0.70])
+AMBIENT, KEY, FILL, SPEC, SPEC_POWER = 0.34, 0.62, 0.18, 0.05, 24.0
+
 _VERTEX_SHADER = """
 #version 330
 uniform mat4 u_model;
@@ -79,11 +86,14 @@ void main() {
     vec3 albedo = texture(u_atlas, v_uv).rgb;
     float key = max(dot(n, u_key_dir), 0.0);
     float fill = max(dot(n, u_fill_dir), 0.0);
-    float spec = pow(max(dot(n, normalize(u_key_dir + to_eye)), 0.0), 24.0);
-    vec3 c = albedo * (0.34 + 0.62 * key + 0.18 * fill) + 0.05 * spec;
+    float spec = pow(max(dot(n, normalize(u_key_dir + to_eye)), 0.0), $SPEC_POWER);
+    vec3 c = albedo * ($AMBIENT + $KEY * key + $FILL * fill) + $SPEC * spec;
     f_color = vec4(clamp(c, 0.0, 1.0), 1.0);
 }
 """
+for _name, _value in (("SPEC_POWER", SPEC_POWER), ("AMBIENT", AMBIENT), ("KEY", KEY),
+                     ("FILL", FILL), ("SPEC", SPEC)):
+    _FRAGMENT_SHADER = _FRAGMENT_SHADER.replace("$" + _name, repr(_value))
 
 
 @dataclass(frozen=True)
@@ -222,10 +232,8 @@ class Rasterizer:
         self.ctx.disable(self.ctx.CULL_FACE)  # backfaces are the inside of the mouth
         self.ctx.front_face = "cw"  # the projection flips y (see PinholeCamera.projection_matrix)
         self.texture.use(0)
-        key = np.array([-0.45, -0.55, -0.70])  # from the camera's upper left (OpenCV: y down)
-        fill = np.array([0.70, -0.10, -0.70])
-        self.prog["u_key_dir"].value = tuple(key / np.linalg.norm(key))
-        self.prog["u_fill_dir"].value = tuple(fill / np.linalg.norm(fill))
+        self.prog["u_key_dir"].value = tuple(KEY_DIR)  # from the camera's upper left (y down)
+        self.prog["u_fill_dir"].value = tuple(FILL_DIR)
         self.prog["u_atlas"].value = 0
 
     def _write_camera(self) -> None:

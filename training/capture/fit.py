@@ -78,29 +78,35 @@ class FitResult:
     nfev: int
 
 
-def shape_basis(template: HeadModel, vertices: np.ndarray) -> np.ndarray:
-    """(Q, P, 3) identity basis at ``vertices`` (indices into the template): the change of
-    ``Identity.deform`` per unit of each of ``SHAPE_PARAMS``, a unit being half the range the
-    synthetic actors are drawn from."""
+def identity_of(shape: np.ndarray):
+    """The ``Identity`` whose proportions are the fitted ``shape`` (units of ``shape_basis``:
+    half the range the synthetic actors are drawn from); colours and hair stay the default's."""
     from dataclasses import replace
 
     from training.head.identity import DEFAULT_IDENTITY, SCALE_RANGES, SHAPE_RANGES
 
     ranges = SHAPE_RANGES | dict(zip(("scale_x", "scale_y", "scale_z"), SCALE_RANGES,
                                      strict=True))  # fmt: skip
+    scale, fields = [1.0, 1.0, 1.0], {}
+    for value, name in zip(np.asarray(shape, np.float64), SHAPE_PARAMS, strict=True):
+        lo, hi = ranges[name]
+        step = float(value) * (hi - lo) / 2
+        if name.startswith("scale_"):
+            scale["xyz".index(name[-1])] += step
+        else:
+            fields[name] = step
+    return replace(DEFAULT_IDENTITY, scale=tuple(scale), **fields)
+
+
+def shape_basis(template: HeadModel, vertices: np.ndarray) -> np.ndarray:
+    """(Q, P, 3) identity basis at ``vertices`` (indices into the template): the change of
+    ``Identity.deform`` per unit of each of ``SHAPE_PARAMS``."""
     base = template.vertices[vertices].astype(np.float64)
     out = np.empty((len(SHAPE_PARAMS), len(vertices), 3))
-    for q, name in enumerate(SHAPE_PARAMS):
-        lo, hi = ranges[name]
-        step = (hi - lo) / 2
-        if name.startswith("scale_"):
-            axis = "xyz".index(name[-1])
-            scale = [1.0, 1.0, 1.0]
-            scale[axis] += step
-            ident = replace(DEFAULT_IDENTITY, scale=tuple(scale))
-        else:
-            ident = replace(DEFAULT_IDENTITY, **{name: step})
-        out[q] = ident.deform(base) - base
+    for q in range(len(SHAPE_PARAMS)):
+        unit = np.zeros(len(SHAPE_PARAMS))
+        unit[q] = 1.0
+        out[q] = identity_of(unit).deform(base) - base
     return out
 
 
@@ -140,8 +146,8 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
 
 def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
              template: HeadModel, vertices: np.ndarray, *, config: FitConfig = FitConfig(),
-             init_pose: np.ndarray | None = None,
-             weights: np.ndarray | None = None) -> FitResult:  # fmt: skip
+             init_pose: np.ndarray | None = None, weights: np.ndarray | None = None,
+             shape: np.ndarray | None = None) -> FitResult:  # fmt: skip
     """Fit one take (module docstring).
 
     Args:
@@ -151,6 +157,7 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
         vertices: (P,) template vertex of each landmark.
         init_pose: (T, 6) or (6,) start; default: facing the cameras at the world origin.
         weights: (P,) weight of each landmark's reprojection error (default 1).
+        shape: a known shape (from another take of the same actor): held fixed, not fitted.
     """
     names = [n for n in cameras if n in observed]
     if not names:
@@ -159,7 +166,10 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     vertices = np.asarray(vertices, dtype=np.int64)
     base = template.vertices[vertices].astype(np.float64)  # (P, 3)
     blend = template.blendshapes[:, vertices].astype(np.float64)  # (6, P, 3)
-    basis = shape_basis(template, vertices) if config.fit_shape else np.zeros((0, n_points, 3))
+    fit_shape = config.fit_shape and shape is None
+    basis = shape_basis(template, vertices) if fit_shape else np.zeros((0, n_points, 3))
+    if shape is not None:
+        base = base + np.einsum("q,qpd->pd", shape, shape_basis(template, vertices))
     q = len(basis)
     obs = np.stack([observed[n] for n in names]).astype(np.float64)  # (C, T, P, 2)
     seen = np.isfinite(obs).all(axis=-1)  # (C, T, P)
@@ -224,7 +234,8 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.sqrt(np.where(seen, sq, 0.0).sum(axis=(0, 2)) / count)
     rms[count == 0] = np.nan
-    return FitResult(pose.copy(), b.copy(), s.copy(), rms, float(sol.cost), int(sol.nfev))
+    s = s.copy() if shape is None else np.asarray(shape, np.float64).copy()
+    return FitResult(pose.copy(), b.copy(), s, rms, float(sol.cost), int(sol.nfev))
 
 
 
