@@ -69,17 +69,24 @@ class BundleSources:
     metrics: dict[str, Any] = field(default_factory=dict)
     renderer_light: Any = None
     renderer_light_meta: dict = field(default_factory=dict)
+    bank_window: int | None = None
+    """Frames per motion-bank window (None: ``training.motion_bank.BANK_WINDOW``); a short
+    capture's longest training segment may hold fewer."""
 
 
 def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "artifacts/animation",
                  renderer: str | Path = "artifacts/renderer", *, size: int | None = None,
                  background: str | Path | None = None,
-                 renderer_light: str | Path | None = "artifacts/renderer_light") -> BundleSources:
+                 renderer_light: str | Path | None = "artifacts/renderer_light",
+                 head: tuple[HeadModel, np.ndarray] | None = None,
+                 camera: PinholeCamera | None = None) -> BundleSources:
     """The committed artifacts of the default avatar, as ``BundleSources`` (with the light
     quality tier when ``renderer_light`` holds one).
 
-    The head is the synthetic actor's (``training.head.build``); ``background`` is a plate PNG
-    for a real capture, else the synthetic rig's frontal plate of the cpu dataset (seed 2026).
+    ``head`` is (head model, atlas), by default the synthetic actor's (``training.head.build``);
+    ``camera`` the serving camera, by default the synthetic rig's frontal one at ``size``;
+    ``background`` is a plate PNG for a real capture, else the synthetic rig's frontal plate of
+    the cpu dataset (seed 2026).
     """
     from training.animation_infer import load_animation_models
     from training.data.rig import background_plate, frontal_camera
@@ -98,8 +105,9 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
                          if renderer_light is not None
                          and (Path(renderer_light) / "renderer.json").is_file() else (None, {}))
     size = size or int(net_meta.get("size", 256))
-    head, atlas, _ = build_head()
-    front, camera = frontal_camera(size)
+    head, atlas = head if head is not None else build_head()[:2]
+    front, default_camera = frontal_camera(size)
+    camera = camera or default_camera
     plate = (np.asarray(Image.open(background).convert("RGB")) if background is not None
              else background_plate(front, size, 2026))
     presets = json.loads((Path(animation) / "presets.json").read_text())
@@ -202,7 +210,9 @@ def write_bundle(src: BundleSources, out: str | Path, *, name: str = "default",
     Image.fromarray(src.atlas, "RGBA").save(stage / "textures" / "atlas.png")
     Image.fromarray(src.background, "RGB").save(stage / "backgrounds" / "front.png")
     write_motion_bank(stage / "animation" / "motion_bank.npz",
-                      build_motion_bank(src.animation, src.params))
+                      build_motion_bank(src.animation, src.params,
+                                        **({} if src.bank_window is None
+                                           else {"window": src.bank_window})))
     style_map = _style_map(src, stage / "styles" / "style_map.png")
     style_map["image"] = "styles/" + style_map["image"]
     files = sorted((p for p in stage.rglob("*") if p.is_file()), key=lambda p: p.as_posix())

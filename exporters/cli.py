@@ -23,6 +23,20 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _build(args: argparse.Namespace) -> int:
+    from avatar_runtime.errors import AvatarError
+    from exporters.capture_build import build_from_capture
+
+    if args.out.exists() and not (args.out / "manifest.json").is_file() and any(
+            args.out.iterdir()):
+        raise AvatarError(f"{args.out} exists and is not a bundle; choose a new --out")
+    doc = build_from_capture(args.capture, args.out, config=args.config, work=args.work,
+                             name=args.name, progress=not args.no_progress)
+    total = sum(s["seconds"] for s in doc["done"].values())
+    print(f"built {args.out} from {args.capture} ({args.config}) in {total:.0f} s of stage time")
+    return 0
+
+
 def register(sub) -> None:
     """Add ``export`` to the ``avatar`` subparsers."""
     p = sub.add_parser("export", help="build an avatar bundle from the trained artifacts")
@@ -36,3 +50,14 @@ def register(sub) -> None:
     p.add_argument("--background", type=Path,
                    help="background plate PNG (default: the synthetic rig's frontal plate)")
     p.set_defaults(func=_export)
+    p = sub.add_parser("build", help="a capture folder -> a proven avatar bundle, every stage "
+                       "(resumes; docs/capture.md)")
+    p.add_argument("capture", type=Path, help="the capture folder (docs/capture.md)")
+    p.add_argument("--out", type=Path, required=True, help="the bundle directory, e.g. "
+                   "avatars/NAME (replaced when it holds a bundle)")
+    p.add_argument("--config", default="tiny", choices=("tiny", "cpu"),
+                   help="tiny (tests, minutes) or cpu (an avatar on 2 cores; docs/capture.md)")
+    p.add_argument("--work", type=Path, help="the stages' work folder (default OUT.build)")
+    p.add_argument("--name", help="the bundle's name (default: the --out folder's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_build)

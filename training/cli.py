@@ -212,19 +212,14 @@ def _synth_capture(args: argparse.Namespace, config) -> int:
 
 
 def _face_head(data: str, head_path: str | None):
-    """The head whose blendshapes the dataset's b weigh: ``--head``, or for a dataset made by
-    ``avatar synth`` the procedural head it was made with."""
+    """The head whose blendshapes the dataset's b weigh: ``--head``, else the dataset's own
+    (``CaptureDataset.head``: a captured actor's, or the procedural head of ``avatar synth``)."""
     from avatar_runtime.render.head import HeadModel
     from training.data.dataset import CaptureDataset
 
     if head_path:
         return HeadModel.load_npz(head_path)
-    if CaptureDataset(data).manifest.get("producer", {}).get("tool") != "avatar synth":
-        raise AvatarError(f"{data} was not made by 'avatar synth': pass --head mesh.npz, the head "
-                          "its blendshape weights b belong to")
-    from training.head.build import build_head
-
-    return build_head()[0]
+    return CaptureDataset(data).head()[0]
 
 
 def _train_face(args: argparse.Namespace) -> int:

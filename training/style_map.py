@@ -97,7 +97,8 @@ def style_map_over(
     points: np.ndarray, presets: dict[str, np.ndarray], *, grid: int = 5, cell: int = 160,
 ) -> tuple[Image.Image, tuple[float, float, float, float], tuple[int, int, int, int]]:
     """The map of ``MAP_SENTENCE`` over the 3rd-97th percentile box of ``points`` (the training
-    windows in the 2D space); returns (image, extent (x0, x1, y0, y1), box).
+    windows in the 2D space; at least 1e-3 wide, else 1 wide around them); returns (image,
+    extent (x0, x1, y0, y1), box).
 
     ``box`` is the pixel rectangle (left, top, width, height) the extent spans: cell centres sit
     on the extent's grid points, so it runs from the first cell centre to the last.
@@ -105,6 +106,10 @@ def style_map_over(
     from avatar_runtime.text.frontend import TextFrontend
 
     lo, hi = np.percentile(points, 3, axis=0), np.percentile(points, 97, axis=0)
+    # a short capture may have a single window: the map then spans one unit of the 2D space
+    # (the style VAE's prior sd) around it
+    narrow = hi - lo < 1e-3
+    lo, hi = np.where(narrow, lo - 0.5, lo), np.where(narrow, hi + 0.5, hi)
     extent = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
     visemes = TextFrontend().run(MAP_SENTENCE, lead_s=0.2, trail_s=0.2).visemes
     image = render_style_map(models, mouth, eyes, head, atlas, visemes, extent, grid=grid,

@@ -286,7 +286,7 @@ class TextureExtractor:
         w[:, fallback] = (vis * cos**2)[:, fallback]
         total = w.sum(0)
         colour = (w[..., None] * col).sum(0) / np.maximum(total, 1e-9)[:, None]
-        return colour, total
+        return np.clip(colour, 0.0, 1.0), total
 
 
 def pull_push(image: np.ndarray, weight: np.ndarray) -> np.ndarray:

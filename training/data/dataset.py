@@ -38,6 +38,7 @@ from numpy.lib.format import open_memmap
 
 from avatar_runtime.errors import AvatarError
 from avatar_runtime.render.camera import PinholeCamera
+from avatar_runtime.render.head import HeadModel
 from avatar_runtime.text.timings import TimedPhoneme
 
 FORMAT = "avatar-capture"
@@ -299,6 +300,23 @@ class CaptureDataset:
 
         with Image.open(self.root / "backgrounds" / f"{camera}.png") as im:
             return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
+
+    def head(self) -> tuple[HeadModel, np.ndarray]:
+        """The head whose blendshapes the dataset's b weigh, and its (H, W, 4) atlas: the
+        dataset's own ``head/mesh.npz`` and ``textures/atlas.png`` (a captured actor, written by
+        ``avatar build``), else, for a dataset of ``avatar synth``, the procedural head."""
+        mesh, atlas = self.root / "head" / "mesh.npz", self.root / "textures" / "atlas.png"
+        if mesh.is_file() and atlas.is_file():
+            from avatar_runtime.render.head import load_atlas
+
+            return HeadModel.load_npz(mesh), load_atlas(atlas)
+        if self.manifest.get("producer", {}).get("tool") != "avatar synth":
+            raise DatasetError(f"{self.root} has no head/mesh.npz and textures/atlas.png, and "
+                               "was not made by 'avatar synth' (whose head is the procedural one)")
+        from training.head.build import build_head
+
+        head, atlas, _ = build_head()
+        return head, atlas
 
     def take(self, name: str) -> Take:
         """Open take ``name``."""

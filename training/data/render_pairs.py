@@ -74,7 +74,6 @@ def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
         DatasetError: the face parameters were encoded from another dataset.
     """
     from avatar_runtime.render.raster import RasterThread
-    from training.head.build import build_head
     from training.train_face import load_face_model
 
     t0 = time.perf_counter()
@@ -84,7 +83,7 @@ def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
         raise DatasetError(f"{face}/params.npz was encoded from another dataset than {data}")
     mouth, _ = load_face_model(face, "mouth")
     eyes, _ = load_face_model(face, "eyes")
-    head, atlas, _ = build_head()
+    head, atlas = ds.head()
     size = ds.size
     doc: dict[str, Any] = {
         "format": "avatar-render-pairs/1", "data_hash": ds.content_hash, "size": size,

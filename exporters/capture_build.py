@@ -1,0 +1,303 @@
+"""``avatar build CAPTURE --out avatars/NAME``: from a capture folder to a proven bundle.
+
+Stages, in order (``STAGES``); each records itself in ``<work>/state.json`` when it finishes, so
+a build that is interrupted resumes at the stage it was in (the trainers resume from their own
+checkpoints, the fit from its per-take cache, the landmarks from theirs):
+
+1. ``capture``: the folder is checked (``CaptureFolder``) and the detector runs on every camera
+   of every take, where its cache is missing or stale;
+2. ``dataset``: fit, visemes, textures and frames (``training.capture.dataset_stage``);
+3. ``face``: the mouth and eye VAEs, then their artifacts and the per-frame face parameters;
+4. ``animation``: priors, style encoder, animation net and 2D style VAE, then the presets
+   (k-means clusters of the training windows, named ``style-1`` ... : a real capture has no
+   style labels);
+5. ``renderer``: I_orig of every frame and camera, then the neural renderer;
+6. ``export``: every model to ONNX with parity checks, the bundle written, with the most frontal
+   capture camera as the serving camera and its clean plate as the background;
+7. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
+
+The work folder (default ``<out>.build``) keeps what the stages make; the bundle is the only
+thing written to ``--out``. Configs (``BUILD_CONFIGS``): ``tiny`` for tests, ``cpu`` for an
+avatar on the 2-core machine (docs/capture.md has its wall time).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STAGES = ("capture", "dataset", "face", "animation", "renderer", "export", "proof")
+STATE = "state.json"
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    name: str
+    size: int
+    """Frame size of the dataset, the renderer and the bundle."""
+    keyframe_every: int
+    """Frames between the keyframes on which the texture views are chosen."""
+    static_keyframes: int
+    """Keyframes averaged into the static atlas."""
+    face: str
+    animation: str
+    renderer_preset: str
+    """The training presets of ``training/configs.py``."""
+    presets: int
+    """Style presets (k-means clusters), at most one per training window."""
+    renderer: dict[str, Any] | None = None
+    """Overrides of the renderer preset (the tiny preset's 2 steps learn no matte)."""
+
+
+BUILD_CONFIGS = {
+    "tiny": BuildConfig("tiny", 96, 10, 6, "tiny", "tiny", "tiny", 2,
+                        renderer={"steps": 300, "lr": 3e-3, "log_every": 100,
+                                  "checkpoint_every": 100}),
+    "cpu": BuildConfig("cpu", 256, 25, 24, "cpu", "cpu", "cpu", 6),
+}
+
+
+class _State:
+    """``state.json``: the finished stages with their seconds, for this config."""
+
+    def __init__(self, work: Path, config: BuildConfig, capture: Path) -> None:
+        self.path = work / STATE
+        doc = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        want = {"config": asdict(config), "capture": str(capture.resolve())}
+        if doc and {k: doc.get(k) for k in want} != want:
+            from avatar_runtime.errors import AvatarError
+
+            raise AvatarError(f"{work} holds a build of another capture or config "
+                              f"({doc.get('capture')}, {doc.get('config', {}).get('name')}); "
+                              "pass another --work or delete it")  # fmt: skip
+        self.doc = {**want, "done": doc.get("done", {})}
+
+    def done(self, stage: str) -> bool:
+        return stage in self.doc["done"]
+
+    def finish(self, stage: str, seconds: float, **info: Any) -> None:
+        self.doc["done"][stage] = {"seconds": round(seconds, 1), **info}
+        tmp = self.path.with_suffix(".partial")
+        tmp.write_text(json.dumps(self.doc, indent=1) + "\n")
+        tmp.replace(self.path)
+
+
+def _bar(desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=1000, desc=desc, disable=not enabled, mininterval=2.0,
+                bar_format="{desc}: {percentage:3.0f}% {elapsed} elapsed, ETA {remaining}")
+
+
+def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "tiny",
+                       work: str | Path | None = None, name: str | None = None,
+                       detector=None, progress: bool = True,
+                       say: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
+    """Run (or resume) every stage (module docstring); returns the state document."""
+    from training.capture.face_mesh import MediaPipeDetector
+
+    if config not in BUILD_CONFIGS:
+        from avatar_runtime.errors import AvatarError
+
+        raise AvatarError(f"unknown build config {config!r}; choose one of "
+                          f"{', '.join(BUILD_CONFIGS)}")  # fmt: skip
+    cfg = BUILD_CONFIGS[config]
+    capture, out = Path(capture), Path(out)
+    work = Path(work) if work is not None else out.with_name(out.name + ".build")
+    work.mkdir(parents=True, exist_ok=True)
+    state = _State(work, cfg, capture)
+    detector = detector or MediaPipeDetector()
+    name = name or out.name
+    steps = {"capture": lambda: _capture(capture, detector),
+             "dataset": lambda: _dataset(capture, work, cfg, detector, progress),
+             "face": lambda: _face(work, cfg, progress),
+             "animation": lambda: _animation(work, cfg, progress),
+             "renderer": lambda: _renderer(work, cfg, progress),
+             "export": lambda: _export(work, out, name, cfg),
+             "proof": lambda: _proof(out)}
+    for k, stage in enumerate(STAGES):
+        if state.done(stage):
+            say(f"[{k + 1}/{len(STAGES)}] {stage}: done earlier "
+                f"({state.doc['done'][stage]['seconds']} s)")  # fmt: skip
+            continue
+        say(f"[{k + 1}/{len(STAGES)}] {stage} ...")
+        t0 = time.perf_counter()
+        info = steps[stage]() or {}
+        state.finish(stage, time.perf_counter() - t0, **info)
+        say(f"[{k + 1}/{len(STAGES)}] {stage}: {time.perf_counter() - t0:.0f} s"
+            + "".join(f", {key} {value}" for key, value in info.items()))
+    return state.doc
+
+
+def _capture(capture: Path, detector) -> dict[str, Any]:
+    from training.capture.format import CaptureFolder
+    from training.capture.landmarks import cached_landmarks
+
+    folder = CaptureFolder(capture)
+    found = []
+    for take in folder.takes.values():
+        for cam, cal in folder.calibration.cameras.items():
+            lm = cached_landmarks(take.root, cam, lambda t=take, c=cam: t.frames(c), detector,
+                                  take.n_frames, tuple(cal.image_size))  # fmt: skip
+            found.append(float(lm.found.mean()))
+    return {"takes": len(folder.takes), "cameras": len(folder.cameras),
+            "face_found": round(float(np.mean(found)), 4)}  # fmt: skip
+
+
+def _dataset(capture: Path, work: Path, cfg: BuildConfig, detector, progress: bool):
+    from training.capture.dataset_stage import capture_to_dataset
+
+    out = work / "dataset"
+    if out.exists():  # an interrupted dataset stage starts again (its fits are cached)
+        shutil.rmtree(out)
+    bar = _bar("dataset", progress)
+
+    def report(stage: str, frac: float) -> None:
+        bar.set_description_str(f"dataset ({stage})")
+        bar.n = int(1000 * frac)
+        bar.refresh()
+
+    try:
+        manifest = capture_to_dataset(capture, out, work, size=cfg.size,
+                                      keyframe_every=cfg.keyframe_every,
+                                      static_keyframes=cfg.static_keyframes, detector=detector,
+                                      config=asdict(cfg), progress=report)  # fmt: skip
+    finally:
+        bar.close()
+    fit = manifest["capture"]["fit_rms_px"]
+    return {"frames": sum(t["n_frames"] for t in manifest["takes"]),
+            "fit_rms_px": round(float(np.mean(list(fit.values()))), 3),
+            "atlas_seen": manifest["capture"]["atlas_seen"]}  # fmt: skip
+
+
+def _face(work: Path, cfg: BuildConfig, progress: bool):
+    from training.configs import face_preset
+    from training.data.dataset import CaptureDataset
+    from training.face_artifacts import write_face_artifacts
+    from training.train_face import train_face
+
+    data = work / "dataset"
+    results = train_face(data, work / "face-run", face_preset(cfg.face),
+                         head=CaptureDataset(data).head()[0], progress=progress)  # fmt: skip
+    write_face_artifacts(data, work / "face-run", work / "face")
+    return {f"{r}_l1": round(m["l1"], 4) for r, m in results.items()}
+
+
+def _animation(work: Path, cfg: BuildConfig, progress: bool):
+    import torch
+
+    from training.animation_artifacts import FP16_TOLERANCE, fp16_error
+    from training.animation_infer import load_animation_models
+    from training.checkpoints import save_checkpoint
+    from training.configs import animation_preset
+    from training.evaluate.face_eval import half_rounded
+    from training.face_params import load_params
+    from training.style_presets import find_presets, training_windows
+    from training.train_animation import train_animation
+
+    params = load_params(work / "face" / "params.npz")
+    train_animation(params, work / "animation-run", animation_preset(cfg.animation),
+                    progress=progress)  # fmt: skip
+    models, meta = load_animation_models(work / "animation-run")
+    err = fp16_error(models, params)
+    half = err <= FP16_TOLERANCE
+    shipped = {k: half_rounded(m) for k, m in models.items()} if half else models
+    k = max(1, min(cfg.presets, len(training_windows(params))))
+    found = find_presets(shipped, params, k=k)
+    sizes = np.bincount(found.assign, minlength=k)
+    presets = {f"style-{i + 1}": {"z_style": [float(v) for v in found.z_style[i]],
+                                  "point_2d": [float(v) for v in found.point_2d[i]],
+                                  "description": f"k-means cluster {i + 1} of {sizes[i]} "
+                                                 "training windows (unnamed: no style labels)"}
+               for i in range(k)}  # fmt: skip
+    out = work / "animation"
+    out.mkdir(parents=True, exist_ok=True)
+    weights = {f"{n}.{key}": v for n, m in models.items() for key, v in m.state_dict().items()}
+    save_checkpoint(out, "animation", weights, {
+        **{key: meta[key] for key in ("model", "config", "data_hash", "steps") if key in meta},
+        "models": list(models), "weights_dtype": "float16" if half else "float32",
+        "fp16_max_error_std": err}, dtype=torch.float16 if half else None)  # fmt: skip
+    (out / "presets.json").write_text(json.dumps(presets, indent=2) + "\n")
+    return {"presets": k}
+
+
+def _renderer(work: Path, cfg: BuildConfig, progress: bool):
+    import torch
+
+    from training.checkpoints import save_checkpoint
+    from training.configs import renderer_preset
+    from training.data.render_pairs import build_render_pairs
+    from training.renderer_artifacts import FP16_TOLERANCE, fp16_error
+    from training.train_renderer import load_renderer, train_renderer
+
+    data, pairs = work / "dataset", work / "pairs"
+    if not (pairs / "pairs.json").is_file():
+        build_render_pairs(data, work / "face", pairs, heldout=False, progress=progress)
+    metrics = train_renderer(data, pairs, work / "renderer-run",
+                             renderer_preset(cfg.renderer_preset, **(cfg.renderer or {})),
+                             progress=progress)  # fmt: skip
+    model, meta = load_renderer(work / "renderer-run")
+    probe = np.load(next(pairs.glob("*/iorig_*.npy")), mmap_mode="r")[:8]
+    err16 = fp16_error(model, np.asarray(probe))
+    dtype = torch.float16 if err16 <= FP16_TOLERANCE else None
+    keep = {k: v for k, v in meta.items() if k not in ("history", "val_history")}
+    keep["weights_dtype"] = "float16" if dtype else "float32"
+    save_checkpoint(work / "renderer", "renderer",
+                    {f"net.{k}": v for k, v in model.state_dict().items()}, keep, dtype=dtype)
+    return {"psnr": round(metrics["psnr"], 2), "matte_iou": round(metrics["iou"], 4)}
+
+
+def serving_camera(ds) -> str:
+    """The dataset camera that sees the actor most from the front, over the mean fitted pose."""
+    from avatar_runtime.render.camera import rotation_matrix
+
+    poses = np.concatenate([t.pose for t in ds.takes()])
+    facing = rotation_matrix(poses[:, :3].mean(0)) @ np.array([0.0, 0.0, 1.0])
+    centre = poses[:, 3:].mean(0)
+    score = {}
+    for name, cam in ds.cameras.items():
+        eye = -cam.rotation.T @ cam.translation
+        to_cam = (eye - centre) / np.linalg.norm(eye - centre)
+        score[name] = float(to_cam @ facing)
+    return max(score, key=score.get)
+
+
+def _export(work: Path, out: Path, name: str, cfg: BuildConfig):
+    from exporters.bundle import load_sources, write_bundle
+    from training.data.dataset import CaptureDataset
+
+    ds = CaptureDataset(work / "dataset")
+    cam = serving_camera(ds)
+    plate = work / "dataset" / "backgrounds" / f"{cam}.png"
+    src = load_sources(work / "face", work / "animation", work / "renderer", size=cfg.size,
+                       background=plate, renderer_light=None, head=ds.head(),
+                       camera=ds.cameras[cam])  # fmt: skip
+    report = write_bundle(replace(src, bank_window=_bank_window(src)), out, name=name)
+    return {"camera": cam, "megabytes": round(report["bytes"] / 1e6, 1)}
+
+
+def _bank_window(src) -> int:
+    """The motion bank's window: the default, or the longest training segment on the priors'
+    step grid where the capture is shorter."""
+    from math import lcm
+
+    from training.data.param_sequences import split_segments
+    from training.motion_bank import BANK_WINDOW
+
+    step = lcm(src.animation["pose_prior"].factor, src.animation["eyes_prior"].factor)
+    longest = max(len(s.x) for s in split_segments(src.params)[0])
+    return min(BANK_WINDOW, longest // step * step)
+
+
+def _proof(out: Path):
+    from exporters.bundle import prove_bundle
+
+    proof = prove_bundle(out)
+    return {"frames": proof["frames"], "expected": proof["expected"]}

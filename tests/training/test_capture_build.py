@@ -1,0 +1,106 @@
+"""``avatar build --config tiny``: a capture folder to a served bundle, every stage, resumable."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from avatar_runtime.cli import main as avatar
+
+
+@pytest.fixture(scope="module")
+def built(shoot, tmp_path_factory):
+    """The tiny shoot of actor 1, copied (the build caches landmarks in it), built to a bundle."""
+    capture, truth, _ = shoot
+    root = tmp_path_factory.mktemp("build")
+    shutil.copytree(capture, root / "capture")
+    out = root / "avatars" / "actor1"
+    assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+                   "--no-progress"]) == 0
+    return root, out, truth
+
+
+def test_the_build_goes_through_every_stage_from_the_capture_alone(built):
+    from avatar_runtime import load_bundle
+    from exporters.capture_build import STAGES
+    from training.data.dataset import CaptureDataset
+
+    root, out, truth = built
+    state = json.loads((out.with_name("actor1.build") / "state.json").read_text())
+    assert list(state["done"]) == list(STAGES)
+    assert state["done"]["proof"]["frames"] == state["done"]["proof"]["expected"] > 0
+    assert load_bundle(out).manifest.name == "actor1"
+    ds = CaptureDataset(out.with_name("actor1.build") / "dataset", verify=True)
+    assert ds.manifest["producer"]["tool"] == "avatar build"
+    assert ds.manifest["capture"]["visemes"] == "speech aligner"
+    take = ds.take("take1")
+    true = np.load(truth / "takes" / "take1" / "params.npz")
+    # the aligner's visemes of the espeak audio agree with the shoot's own timing
+    assert np.mean(take.visemes == true["visemes"]) > 0.8
+    assert np.isfinite(take.pose).all() and np.isfinite(take.b).all()
+    # the bundle wears the fitted head and the extracted atlas, not the template's
+    from avatar_runtime.render.head import HeadModel, load_atlas
+    from training.head.build import build_head
+
+    head, atlas = ds.head()
+    shipped = HeadModel.load_npz(out / "head" / "mesh.npz")
+    assert np.array_equal(shipped.vertices, head.vertices)
+    assert np.array_equal(load_atlas(out / "textures" / "atlas.png"), atlas)
+    assert not np.array_equal(head.vertices, build_head()[0].vertices)
+
+
+def test_a_finished_build_resumes_without_redoing_a_stage(built, capsys):
+    root, out, _ = built
+    assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+                   "--no-progress"]) == 0
+    assert capsys.readouterr().out.count("done earlier") == 7
+
+
+def test_a_build_of_another_config_in_the_same_work_folder_is_refused(built, capsys):
+    root, out, _ = built
+    assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "cpu",
+                   "--no-progress"]) != 0
+    assert "another capture or config" in capsys.readouterr().err
+
+
+def test_a_capture_without_clean_plates_is_refused_by_name(shoot, tmp_path, capsys):
+    capture, _, _ = shoot
+    shutil.copytree(capture, tmp_path / "capture", ignore=shutil.ignore_patterns("backgrounds"))
+    assert avatar(["build", str(tmp_path / "capture"), "--out", str(tmp_path / "a"),
+                   "--no-progress"]) != 0
+    assert "backgrounds/cam1.png is missing" in capsys.readouterr().err
+
+
+def test_the_server_serves_the_built_avatar_beside_another(built, tiny_bundle, tmp_path):
+    import httpx
+
+    from tests.server.conftest import connect, live_server, new_session, read_until, run
+
+    _, out, _ = built
+    bundles = tmp_path / "avatars"
+    bundles.mkdir()
+    shutil.copytree(out, bundles / "actor1")
+    shutil.copytree(tiny_bundle, bundles / "tiny")
+
+    async def go(server):
+        async with httpx.AsyncClient(base_url=server.url, timeout=30) as c:
+            listed = (await c.get("/v1/avatars")).json()
+            ids = {a["id"] for a in listed["avatars"]}
+            assert {"actor1", "tiny"} <= ids
+            info = await new_session(c, avatar="actor1")
+            async with connect(info) as ws:
+                await read_until(ws, "ready")
+                r = await c.post(f"/v1/sessions/{info['session_id']}/say",
+                                 json={"text": "Hello there."})
+                assert r.status_code == 200, r.text
+                said = r.json()
+                _, frames = await read_until(ws, "ended", utterance_id=said["utterance_id"])
+            got = [h for h, _ in frames if h["kind"] == 1 and h["utterance_id"] ==
+                   said["utterance_id"]]
+            assert abs(len(got) - said["frames"]) <= 1
+
+    with live_server(bundles) as server:
+        run(go(server))
