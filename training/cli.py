@@ -217,9 +217,15 @@ def _face_head(data: str, head_path: str | None):
     from avatar_runtime.render.head import HeadModel
     from training.data.dataset import CaptureDataset
 
+    from training.data.dataset import DatasetError
+
     if head_path:
         return HeadModel.load_npz(head_path)
-    return CaptureDataset(data).head()[0]
+    try:
+        return CaptureDataset(data).head()[0]
+    except DatasetError as exc:
+        raise AvatarError(f"{exc}: pass --head mesh.npz, the head its blendshape weights b "
+                          "belong to") from None
 
 
 def _train_face(args: argparse.Namespace) -> int:

@@ -100,14 +100,19 @@ def take_visemes(take: CaptureTake, n_frames: int, fps: float, aligner=None):
     return out, alignment
 
 
+def load_fit(path: Path) -> FitResult:
+    """A take's fit as ``fit_capture_take`` cached it."""
+    with np.load(path) as z:
+        return FitResult(z["pose"], z["b"], z["shape"], z["rms_px"], float(z["cost"]),
+                         int(z["nfev"]))  # fmt: skip
+
+
 def fit_capture_take(folder: CaptureFolder, take: CaptureTake, frames: dict[str, np.ndarray],
                      detector: Detector, template, shape: np.ndarray | None,
                      cache: Path) -> FitResult:  # fmt: skip
     """The fit of one take (module docstring, steps 1-2), from ``cache`` when it holds it."""
     if cache.is_file():
-        with np.load(cache) as z:
-            return FitResult(z["pose"], z["b"], z["shape"], z["rms_px"], float(z["cost"]),
-                             int(z["nfev"]))  # fmt: skip
+        return load_fit(cache)
     lm, vertices, weights = load_correspondence(SCHEME)
     observed = {}
     for name, cal in folder.calibration.cameras.items():
@@ -142,8 +147,8 @@ class _Crops:
     """Per-frame mouth and eye crops with the nearest keyframe's labels (computed lazily)."""
 
     def __init__(self, ex: TextureExtractor, rects: dict[str, tuple[int, int, int, int]],
-                 keyframe_every: int) -> None:  # fmt: skip
-        self.ex, self.rects, self.every = ex, rects, keyframe_every
+                 keyframe_every: int, reference: int) -> None:  # fmt: skip
+        self.ex, self.rects, self.every, self.reference = ex, rects, keyframe_every, reference
         self.parts = {r: ex.texels.select(rect) for r, rect in rects.items()}
         self.idx = np.concatenate(list(self.parts.values()))
         self._key: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -153,10 +158,10 @@ class _Crops:
         k = min(int(round(i / self.every)) * self.every, (n - 1) // self.every * self.every)
         if self._key is None or self._key[0] != k:
             views = views_of(k)
-            labels = self.ex.select_views(fit.b[k], fit.pose[k], views)
-            self._key = (k, labels, self.ex._blend_weights(labels, len(views), self.idx))
-        _, labels, blend = self._key
-        col, wt = self.ex.extract(fit.b[i], fit.pose[i], views_of(i), labels, self.idx, blend)
+            key = self.ex.keyframe(fit.b[k], fit.pose[k], views, self.reference)
+            self._key = (k, key, self.ex._blend_weights(key.labels, len(views), self.idx))
+        _, key, blend = self._key
+        col, wt = self.ex.extract(fit.b[i], fit.pose[i], views_of(i), key, self.idx, blend)
         out, at = {}, 0
         for region, (x, y, w, h) in self.rects.items():
             idx = self.parts[region]
@@ -170,17 +175,25 @@ class _Crops:
         return out
 
 
+def reference_view(ex: TextureExtractor, fit: FitResult, views: list[View], i: int) -> int:
+    """The view whose colours the others are matched to: the one that sees the most texels of
+    the first keyframe (the most frontal camera, as a rule)."""
+    per_view, _ = ex._frame(fit.b[i], fit.pose[i], views, ex._depth_set)
+    return int(np.argmax([vis.sum() for vis, _, _ in per_view]))
+
+
 def static_atlas(ex: TextureExtractor, keys: list[tuple[FitResult, list[View], int]],
-                 template_atlas: np.ndarray) -> tuple[np.ndarray, float]:  # fmt: skip
+                 template_atlas: np.ndarray,
+                 reference: int) -> tuple[np.ndarray, float]:  # fmt: skip
     """The atlas averaged over keyframes (module docstring), unseen texels filled by
-    pull-push; returns it (H, W, 4) uint8 and the share of mapped texels seen."""
+    pull-push; returns it (H, W, 4) uint8 and which texels of the texel map a view saw."""
     t = ex.texels
     idx = np.arange(len(t.tri))
     acc = np.zeros((len(idx), 3))
     wsum = np.zeros(len(idx))
     for fit, views, i in keys:
-        labels = ex.select_views(fit.b[i], fit.pose[i], views)
-        col, wt = ex.extract(fit.b[i], fit.pose[i], views, labels, idx)
+        key = ex.keyframe(fit.b[i], fit.pose[i], views, reference)
+        col, wt = ex.extract(fit.b[i], fit.pose[i], views, key, idx)
         acc += col * wt[:, None]
         wsum += wt
     w, h = t.size
@@ -192,7 +205,7 @@ def static_atlas(ex: TextureExtractor, keys: list[tuple[FitResult, list[View], i
     filled = pull_push(image, weight)
     out = template_atlas.copy()
     out[..., :3] = np.clip(np.rint(filled * 255), 0, 255).astype(np.uint8)
-    return out, float(seen.mean())
+    return out, seen
 
 
 def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *, size: int,
@@ -241,7 +254,10 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
         for g in spread[(spread >= offset) & (spread < offset + take.n_frames)]:
             keys.append((fits[name], _views(folder, frames, int(g - offset)), int(g - offset)))
         offset += take.n_frames
-    atlas, seen_share = static_atlas(ex, keys, template_atlas)
+    reference = reference_view(ex, *keys[0])
+    atlas, seen = static_atlas(ex, keys, template_atlas, reference)
+    seen_share = float(seen.mean())
+    np.save(work / "atlas_seen.npy", seen)
     del keys
     boxes, cameras = {}, {}
     for c, cam in folder.cameras.items():
@@ -263,6 +279,7 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
                     "visemes": "speech aligner", "identity": identity.describe(),
                     "atlas_seen": round(seen_share, 4), "keyframe_every": keyframe_every,
                     "static_keyframes": static_keyframes,
+                    "reference_camera": list(folder.cameras)[reference],
                     "fit_rms_px": {n: float(np.nanmean(f.rms_px)) for n, f in fits.items()}},
     }  # fmt: skip
     writer = DatasetWriter(out, meta, cameras, {c: _resize(p[None], boxes[c], size)[0]
@@ -283,7 +300,7 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
                         phonemes=alignment.phonemes)  # fmt: skip
         small = {c: _resize(frames[c], boxes[c], size) for c in folder.cameras}
         small_plates = {c: _resize(plates[c][None], boxes[c], size)[0] for c in plates}
-        crops = _Crops(ex, rects, keyframe_every)
+        crops = _Crops(ex, rects, keyframe_every, reference)
         for i in range(take.n_frames):
             got = crops.frame(fit, lambda j, fr=frames: _views(folder, fr, j), i, take.n_frames,
                               atlas)  # fmt: skip

@@ -13,11 +13,15 @@ each part comes from is chosen by a discrete optimisation solved on keyframes. H
    is infinite where the triangle is not seen; a Potts cost ``SEAM_COST`` per edge between
    triangles of different views. Solved by alpha-expansion (``labelling.py``). A triangle no
    view sees gets no label (-1). Frames between keyframes reuse the nearest keyframe's labels.
-4. **Blending** (``TextureExtractor.extract``): each view's label indicator is blurred in texture
+4. **Colour gains** (``TextureExtractor.keyframe``): cameras differ in exposure and white
+   balance, and both drift, so on each keyframe every view gets a gain per channel, the median
+   ratio of the reference view's colour to its own over the texels both see squarely
+   (``GAIN_COS``). A single camera needs none.
+5. **Blending** (``TextureExtractor.extract``): each view's label indicator is blurred in texture
    space (``SEAM_SIGMA`` texels), so seams cross-fade; it is multiplied by the texel's
    visibility in that frame, and where the chosen view cannot see a texel in this frame the
    texel falls back to every view that can, weighted by its viewing angle.
-5. **De-shading**: the rasterizer multiplies the atlas by its fixed lighting
+6. **De-shading**: the rasterizer multiplies the atlas by its fixed lighting
    (``avatar_runtime.render.raster``: ambient, key, fill and specular in camera space), so the
    observed colour is divided by that shading at the texel's normal in each view; the atlas is
    then what the rasterizer needs to reproduce the capture, and the neural renderer learns the
@@ -53,6 +57,18 @@ SEAM_COST = 0.3
 """The Potts cost of an edge between triangles of different views (data costs are 0..1)."""
 SEAM_SIGMA = 2.0
 """Blur of the label indicators in texels: the width of a seam's cross-fade."""
+GAIN_COS, GAIN_MIN_TEXELS = 0.5, 200
+"""A view's colour gain is measured on texels both it and the reference see at least this
+squarely (cosine), and only where there are this many of them."""
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """What a keyframe decides: ``labels`` (F,), the source view of each triangle (-1: none),
+    and ``gains`` (V, 3), each view's colour gain to the reference view."""
+
+    labels: np.ndarray
+    gains: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -232,8 +248,24 @@ class TextureExtractor:
             out.append((vis, np.maximum(cos, 0.0), albedo))
         return out, world
 
+    def keyframe(self, b: np.ndarray, pose: np.ndarray, views: list[View],
+                 reference: int = 0) -> Keyframe:  # fmt: skip
+        """The view labels and colour gains of one keyframe (module docstring)."""
+        labels, per_view = self._select(b, pose, views)
+        gains = np.ones((len(views), 3))
+        ref_vis, ref_cos, ref_col = per_view[reference]
+        for c, (vis, cos, col) in enumerate(per_view):
+            both = vis & ref_vis & (cos > GAIN_COS) & (ref_cos > GAIN_COS)
+            both &= (col.min(1) > 0.04) & (ref_col.min(1) > 0.04)
+            if c != reference and both.sum() >= GAIN_MIN_TEXELS:
+                gains[c] = np.median(ref_col[both] / col[both], axis=0)
+        return Keyframe(labels, np.clip(gains, 0.5, 2.0))
+
     def select_views(self, b: np.ndarray, pose: np.ndarray, views: list[View]) -> np.ndarray:
         """(F,) source view of every triangle at one keyframe (-1: no view sees it)."""
+        return self._select(b, pose, views)[0]
+
+    def _select(self, b: np.ndarray, pose: np.ndarray, views: list[View]):
         idx = self._depth_set  # every other texel's row and column is enough to count
         tri = self.texels.tri[idx]
         per_view, world = self._frame(b, pose, views, idx)
@@ -259,7 +291,7 @@ class TextureExtractor:
         labels = np.full(n_tri, -1)
         if labelled.any():
             labels[labelled] = alpha_expansion(cost[labelled], index[self.edges[keep]], SEAM_COST)
-        return labels
+        return labels, per_view
 
     def _blend_weights(self, labels: np.ndarray, n_views: int, idx: np.ndarray) -> np.ndarray:
         """(V, N) blurred label indicators at texels ``idx``."""
@@ -272,15 +304,19 @@ class TextureExtractor:
             out[c] = gaussian_filter(img, SEAM_SIGMA)[self.texels.ys[idx], self.texels.xs[idx]]
         return out
 
-    def extract(self, b: np.ndarray, pose: np.ndarray, views: list[View], labels: np.ndarray,
-                idx: np.ndarray, blend: np.ndarray | None = None):  # fmt: skip
+    def extract(self, b: np.ndarray, pose: np.ndarray, views: list[View],
+                key: Keyframe | np.ndarray, idx: np.ndarray,
+                blend: np.ndarray | None = None):  # fmt: skip
         """Colour (N, 3) float in 0..1 and weight (N,) of texels ``idx`` in one frame, with the
-        keyframe ``labels`` (``blend``: their ``_blend_weights`` at ``idx``, if computed)."""
+        nearest ``Keyframe`` (or bare labels: no gains), ``blend`` being its
+        ``_blend_weights`` at ``idx`` where already computed."""
+        if not isinstance(key, Keyframe):
+            key = Keyframe(np.asarray(key), np.ones((len(views), 3)))
         per_view, _ = self._frame(b, pose, views, idx)
-        blend = self._blend_weights(labels, len(views), idx) if blend is None else blend
+        blend = self._blend_weights(key.labels, len(views), idx) if blend is None else blend
         vis = np.stack([v for v, _, _ in per_view]).astype(np.float32)  # (V, N)
         cos = np.stack([c for _, c, _ in per_view]).astype(np.float32)
-        col = np.stack([a for _, _, a in per_view])  # (V, N, 3)
+        col = np.stack([a for _, _, a in per_view]) * key.gains[:, None]  # (V, N, 3)
         w = blend * vis
         fallback = w.sum(0) < 1e-3
         w[:, fallback] = (vis * cos**2)[:, fallback]
