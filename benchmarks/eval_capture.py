@@ -102,35 +102,37 @@ def one_camera_folder(src: Path, dst: Path, camera: str) -> Path:
     return dst
 
 
-def overlay(path: Path, folder: CaptureFolder, head: HeadModel, fit: FitResult,
-            frames_at: list[int]) -> None:  # fmt: skip
-    """The fitted mesh's face edges over frames of every view (one row per frame)."""
+def overlay(path: Path, folder: CaptureFolder, head: HeadModel, atlas: np.ndarray,
+            fit: FitResult, frames_at: list[int], scale: int = 2) -> None:  # fmt: skip
+    """Per frame (rows) and view (columns): the frame, with the fitted head rasterized from
+    that camera blended over it at half strength and the landmarks' vertices as dots."""
     from PIL import Image, ImageDraw
 
+    from avatar_runtime.render.raster import RasterThread
+    from training.capture.correspondence import load_correspondence
     from training.capture.texture import _Seen, posed
 
+    _, vertices, _ = load_correspondence("mediapipe-478")
     take = folder.takes["take1"]
-    face = np.isin(head.part, [head.part_names.index(p) for p in ("face", "nose", "lips",
-                                                                   "eyes")])  # fmt: skip
-    tri = head.faces[face[head.faces].all(axis=1)].astype(np.int64)
-    edges = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]),
-                              axis=1), axis=0)  # fmt: skip
-    rows = []
     frames = {c: take.frames(c) for c in folder.cameras}
+    rows = []
     for i in frames_at:
         world, normals = posed(head, fit.b[i], fit.pose[i])
         tiles = []
         for c, cam in folder.cameras.items():
+            with RasterThread(head, atlas, cam, (cam.width, cam.height)) as gl:
+                rgba = gl.render(fit.b[i], fit.pose[i]).rgba[0]
+            a = (rgba[..., 3:] > 0) * 0.5
+            mixed = (frames[c][i] * (1 - a) + rgba[..., :3] * a).astype(np.uint8)
+            im = Image.fromarray(mixed).resize((cam.width * scale, cam.height * scale))
             dist = np.asarray(folder.calibration.cameras[c].dist)
-            px = _Seen(View(cam, dist, frames[c][i]), world).px
+            px = _Seen(View(cam, dist, frames[c][i]), world[vertices]).px
             eye = -cam.rotation.T @ cam.translation
-            front = ((eye - world) * normals).sum(1) > 0
-            im = Image.fromarray(frames[c][i]).resize((cam.width * 2, cam.height * 2))
+            front = ((eye - world[vertices]) * normals[vertices]).sum(1) > 0
             draw = ImageDraw.Draw(im)
-            for a, b in edges:
-                if front[a] and front[b]:
-                    draw.line([tuple(px[a] * 2 + 0.5), tuple(px[b] * 2 + 0.5)],
-                              fill=(40, 255, 90), width=1)  # fmt: skip
+            for (x, y), ok in zip(px * scale + scale / 2, front, strict=True):
+                if ok:
+                    draw.ellipse([x - 1, y - 1, x + 1, y + 1], fill=(40, 255, 90))
             tiles.append(im)
         rows.append(tiles)
     w, h = rows[0][0].size
@@ -220,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"keyframe every {k}: {json.dumps(sweep[k])}", flush=True)
         doc["keyframes"] = sweep
         if args.picture:
-            overlay(Path(args.picture), folder, head0, fit, [n // 4, 3 * n // 4])
+            overlay(Path(args.picture), folder, head0, atlas0, fit, [n // 4, 3 * n // 4])
     doc["frames"] = n
     print(f"\nactor {args.actor}, {args.config}: {n} frames, {len(folder.cameras)} cameras at "
           f"{config.size} px, shoot {doc['shoot_s']} s")  # fmt: skip

@@ -31,6 +31,7 @@ from machine import machine_line  # noqa: E402
 
 from avatar_runtime.render.camera import rotation_matrix  # noqa: E402
 from avatar_runtime.render.head import HeadModel  # noqa: E402
+from training.capture.bias import load_bias  # noqa: E402
 from training.capture.correspondence import load_correspondence  # noqa: E402
 from training.capture.face_mesh import MediaPipeDetector  # noqa: E402
 from training.capture.fit import fit_take, undistort_points  # noqa: E402
@@ -98,11 +99,14 @@ def main(argv: list[str] | None = None) -> int:
         rows = {}
         rng = np.random.default_rng(0)
         noisy = {n: v + rng.normal(0, args.noise_px, v.shape) for n, v in projected.items()}
-        for label, cams, obs in (("MediaPipe, recorded calibration", folder.cameras, detected),
-                                 (f"truth + {args.noise_px:g} px noise, true cameras",
-                                  true_cams, noisy)):  # fmt: skip
+        bias = load_bias("mediapipe-478", len(lm))
+        for label, cams, obs, b_model in (
+                ("MediaPipe, recorded calibration", folder.cameras, detected, None),
+                ("MediaPipe with the detector bias model, recorded calibration", folder.cameras,
+                 detected, bias),
+                (f"truth + {args.noise_px:g} px noise, true cameras", true_cams, noisy, None)):
             t0 = time.perf_counter()
-            fit = fit_take(cams, obs, head, vertices, weights=weights)
+            fit = fit_take(cams, obs, head, vertices, weights=weights, bias=b_model)
             rows[label] = errors(fit.pose, fit.b, truth) | {
                 "fit_s": round(time.perf_counter() - t0, 1), "nfev": fit.nfev,
                 "shape_at_bound": int(np.sum(np.abs(fit.shape) > 1.99))}  # fmt: skip

@@ -215,9 +215,7 @@ def _face_head(data: str, head_path: str | None):
     """The head whose blendshapes the dataset's b weigh: ``--head``, else the dataset's own
     (``CaptureDataset.head``: a captured actor's, or the procedural head of ``avatar synth``)."""
     from avatar_runtime.render.head import HeadModel
-    from training.data.dataset import CaptureDataset
-
-    from training.data.dataset import DatasetError
+    from training.data.dataset import CaptureDataset, DatasetError
 
     if head_path:
         return HeadModel.load_npz(head_path)

@@ -3,7 +3,8 @@
 Per take, in order (``docs/capture.md``):
 
 1. **Landmarks** of every camera from the detector, cached beside the footage
-   (``landmarks.cached_landmarks``), mapped to head vertices (``correspondence``).
+   (``landmarks.cached_landmarks``), mapped to head vertices (``correspondence``), with the
+   detector's bias model (``bias``).
 2. **Fit** (``fit.fit_take``) of pose and b per frame; the first take also fits the actor's
    shape, which the later takes hold fixed. Cached per take in the work folder, so an
    interrupted build resumes after the last fitted take.
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from avatar_runtime.render.camera import PinholeCamera
+from training.capture.bias import load_bias
 from training.capture.correspondence import load_correspondence
 from training.capture.fit import FitResult, fit_take, identity_of, undistort_points
 from training.capture.format import CaptureError, CaptureFolder, CaptureTake
@@ -129,7 +131,7 @@ def fit_capture_take(folder: CaptureFolder, take: CaptureTake, frames: dict[str,
                            take.root)  # fmt: skip
     init = np.zeros(6)  # facing the rig at the world origin (docs/capture.md)
     fit = fit_take(folder.cameras, observed, template, vertices, weights=weights, init_pose=init,
-                   shape=shape)  # fmt: skip
+                   shape=shape, bias=load_bias(SCHEME, len(lm)))  # fmt: skip
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(cache.with_suffix(".partial.npz"), pose=fit.pose, b=fit.b, shape=fit.shape,
              rms_px=fit.rms_px, cost=fit.cost, nfev=fit.nfev)  # fmt: skip

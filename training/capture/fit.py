@@ -147,7 +147,8 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
 def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
              template: HeadModel, vertices: np.ndarray, *, config: FitConfig = FitConfig(),
              init_pose: np.ndarray | None = None, weights: np.ndarray | None = None,
-             shape: np.ndarray | None = None) -> FitResult:  # fmt: skip
+             shape: np.ndarray | None = None,
+             bias: tuple[np.ndarray, np.ndarray] | None = None) -> FitResult:  # fmt: skip
     """Fit one take (module docstring).
 
     Args:
@@ -158,6 +159,8 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
         init_pose: (T, 6) or (6,) start; default: facing the cameras at the world origin.
         weights: (P,) weight of each landmark's reprojection error (default 1).
         shape: a known shape (from another take of the same actor): held fixed, not fitted.
+        bias: the detector's ``(d (P, 3), D (6, P, 3))`` (``bias.load_bias``), added to the
+            landmark vertices and their blendshapes.
     """
     names = [n for n in cameras if n in observed]
     if not names:
@@ -166,6 +169,8 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     vertices = np.asarray(vertices, dtype=np.int64)
     base = template.vertices[vertices].astype(np.float64)  # (P, 3)
     blend = template.blendshapes[:, vertices].astype(np.float64)  # (6, P, 3)
+    if bias is not None:
+        base, blend = base + bias[0], blend + bias[1]
     fit_shape = config.fit_shape and shape is None
     basis = shape_basis(template, vertices) if fit_shape else np.zeros((0, n_points, 3))
     if shape is not None:
