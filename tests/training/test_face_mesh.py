@@ -72,17 +72,17 @@ def test_the_tool_refuses_bad_input(detector) -> None:
         detector.detect(np.zeros((1, 8, 8, 3), np.float32))
 
 
-def test_a_single_photo_fits_the_head_to_a_real_face(detector, head, tmp_path) -> None:
-    """Grace Hopper, looking about straight at the camera: the head lands on her landmarks
-    (every mapped point, not a chosen few) and faces the camera."""
-    import matplotlib.cbook as cbook
-    from PIL import Image
+@pytest.mark.parametrize("sample", ["grace_hopper", "astronaut"])
+@pytest.mark.parametrize("bias", [False, True])
+def test_a_single_photo_fits_the_head_to_a_real_face(detector, head, tmp_path, sample,
+                                                     bias) -> None:
+    """Grace Hopper and Eileen Collins, looking about straight at the camera: the head lands
+    on their landmarks (every mapped point, not a chosen few) and faces the camera, with and
+    without the detector-bias model."""
+    from training.capture.photo_fit import fit_photo, overlay, sample_photo
 
-    from training.capture.photo_fit import fit_photo, overlay
-
-    with cbook.get_sample_data("grace_hopper.jpg") as f, Image.open(f) as im:
-        photo = np.asarray(im.convert("RGB"))
-    cam, points, result, _ = fit_photo(photo, detector, head)
+    photo = sample_photo(sample)
+    cam, points, result, _ = fit_photo(photo, detector, head, bias=bias)
     assert np.isfinite(result.pose).all() and np.isfinite(result.b).all()
     face_px = float(np.ptp(points[:, 0]))
     assert result.rms_px[0] < 0.03 * face_px, (result.rms_px[0], face_px)

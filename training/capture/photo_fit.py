@@ -7,6 +7,7 @@ the camera looks at the world origin from ``DISTANCE_M`` in front, as the rig's 
 starts where its outer eye corners (about ``EYE_SPAN_M`` apart) put it.
 
     .venv/bin/python -m training.capture.photo_fit PHOTO --out docs/capture/PHOTO_fit.png
+    .venv/bin/python -m training.capture.photo_fit sample:astronaut --bias --out OUT.png
 """
 
 from __future__ import annotations
@@ -36,10 +37,34 @@ def photo_camera(width: int, height: int) -> PinholeCamera:
                          look.rotation, look.translation)  # fmt: skip
 
 
+#: The real photos that ship in registry packages: name -> (package, how it is read).
+SAMPLES = ("grace_hopper", "astronaut")
+
+
+def sample_photo(name: str) -> np.ndarray:
+    """(H, W, 3) uint8 of a sample photo: matplotlib's ``grace_hopper.jpg`` or scikit-image's
+    ``astronaut`` (Eileen Collins, NASA)."""
+    if name == "grace_hopper":
+        import matplotlib.cbook as cbook
+        from PIL import Image
+
+        with cbook.get_sample_data("grace_hopper.jpg") as f, Image.open(f) as im:
+            return np.asarray(im.convert("RGB"))
+    if name == "astronaut":
+        try:
+            from skimage import data
+        except ImportError as exc:
+            raise ImportError("the astronaut photo ships in scikit-image: pip install "
+                              "scikit-image (the dev extra has it)") from exc
+        return np.ascontiguousarray(data.astronaut()[..., :3])
+    raise ValueError(f"unknown sample photo {name!r}; choose one of {', '.join(SAMPLES)}")
+
+
 def fit_photo(
-    image: np.ndarray, detector, head: HeadModel
+    image: np.ndarray, detector, head: HeadModel, *, bias: bool = False
 ) -> tuple[PinholeCamera, np.ndarray, FitResult, np.ndarray]:
-    """Detect and fit one photo; returns ``(camera, landmark points, fit, vertices)``."""
+    """Detect and fit one photo; returns ``(camera, landmark points, fit, vertices)``.
+    ``bias``: with the detector-bias model learned on the synthetic actor (``bias.py``)."""
     found = detector.detect(image[None])
     if not found.found[0]:
         raise ValueError("the detector found no face in the photo")
@@ -56,8 +81,13 @@ def fit_photo(
     # behind it (head coordinates = world at pose 0)
     t0 = eye + cam.rotation.T @ ray * depth - head.vertices[vertices].mean(axis=0)
     init = np.array([0.0, 0.0, 0.0, *t0])
+    model = None
+    if bias:
+        from training.capture.bias import load_bias
+
+        model = load_bias(found.scheme, len(lm))
     result = fit_take({"photo": cam}, {"photo": pts[lm][None]}, head, vertices, weights=weights,
-                      init_pose=init, config=FitConfig())  # fmt: skip
+                      init_pose=init, config=FitConfig(), bias=model)  # fmt: skip
     return cam, pts, result, vertices
 
 
@@ -109,13 +139,17 @@ def main(argv: list[str] | None = None) -> int:
     from training.head.build import build_head
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("photo")
+    p.add_argument("photo", help=f"an image file, or sample:NAME ({', '.join(SAMPLES)})")
     p.add_argument("--out", required=True)
+    p.add_argument("--bias", action="store_true", help="with the detector-bias model")
     args = p.parse_args(argv)
-    with Image.open(args.photo) as im:
-        image = np.asarray(im.convert("RGB"))
+    if args.photo.startswith("sample:"):
+        image = sample_photo(args.photo.removeprefix("sample:"))
+    else:
+        with Image.open(args.photo) as im:
+            image = np.asarray(im.convert("RGB"))
     head, _, _ = build_head()
-    cam, pts, result, _ = fit_photo(image, MediaPipeDetector(), head)
+    cam, pts, result, _ = fit_photo(image, MediaPipeDetector(), head, bias=args.bias)
     path = overlay(image, cam, head, result, pts, Path(args.out))
     yaw, pitch = np.degrees(result.pose[0, 1]), np.degrees(result.pose[0, 0])
     print(f"wrote {path}: RMS {result.rms_px[0]:.2f} px over the mapped landmarks, yaw "
