@@ -58,8 +58,8 @@ class BuildConfig:
 
 BUILD_CONFIGS = {
     "tiny": BuildConfig("tiny", 96, 10, 6, "tiny", "tiny", "tiny", 2,
-                        renderer={"steps": 300, "lr": 3e-3, "log_every": 100,
-                                  "checkpoint_every": 100}),
+                        renderer={"steps": 600, "batch": 4, "lr": 3e-3, "log_every": 200,
+                                  "checkpoint_every": 200}),
     "cpu": BuildConfig("cpu", 256, 25, 24, "cpu", "cpu", "cpu", 6),
 }
 
