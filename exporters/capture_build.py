@@ -137,10 +137,12 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
 
 
 def _capture(capture: Path, detector) -> dict[str, Any]:
+    from training.capture.dataset_stage import check_capture
     from training.capture.format import CaptureFolder
     from training.capture.landmarks import cached_landmarks
 
     folder = CaptureFolder(capture)
+    check_capture(folder)
     found = []
     for take in folder.takes.values():
         for cam, cal in folder.calibration.cameras.items():

@@ -104,3 +104,29 @@ def test_the_server_serves_the_built_avatar_beside_another(built, tiny_bundle, t
 
     with live_server(bundles) as server:
         run(go(server))
+
+
+def test_a_capture_at_another_frame_rate_is_refused_before_any_work(shoot, tmp_path, capsys):
+    capture, _, _ = shoot
+    shutil.copytree(capture, tmp_path / "capture")
+    meta = json.loads((tmp_path / "capture" / "capture.json").read_text())
+    (tmp_path / "capture" / "capture.json").write_text(json.dumps(meta | {"fps": 30}))
+    assert avatar(["build", str(tmp_path / "capture"), "--out", str(tmp_path / "a"),
+                   "--no-progress"]) != 0
+    err = capsys.readouterr().err
+    assert "capture.json: fps is 30" in err and "needs 25" in err
+    assert not (tmp_path / "capture" / "takes" / "take1" / "landmarks").exists()
+
+
+def test_a_take_too_big_to_decode_in_memory_is_refused_by_name(shoot, monkeypatch):
+    import os
+
+    from training.capture.dataset_stage import check_capture
+    from training.capture.format import CaptureError, CaptureFolder
+
+    capture, _, _ = shoot
+    folder = CaptureFolder(capture)
+    check_capture(folder)  # this machine holds the tiny shoot
+    monkeypatch.setattr(os, "sysconf", lambda name: 1 if name == "SC_PAGE_SIZE" else 2**20)
+    with pytest.raises(CaptureError, match="take1: its videos decode to .* split it"):
+        check_capture(folder)

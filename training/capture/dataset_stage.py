@@ -49,6 +49,35 @@ MASK_LEVEL = 28
 SCHEME = "mediapipe-478"
 
 
+MEMORY_SHARE = 0.6
+"""A take's decoded videos may use at most this share of the machine's memory."""
+
+
+def check_capture(folder: CaptureFolder) -> None:
+    """What the build needs beyond the format (``CaptureError`` naming the file): the
+    runtime's frame rate, and takes whose videos fit in memory decoded (they are decoded
+    whole, every camera at once)."""
+    import os
+
+    from avatar_runtime.text.frames import FPS
+
+    if abs(folder.fps - FPS) > 1e-6:
+        raise CaptureError(f"{folder.root / 'capture.json'}: fps is {folder.fps:g}, and avatar "
+                           f"build needs {FPS} (the runtime's frame rate); resample the videos, "
+                           f"e.g. ffmpeg -i IN -r {FPS} OUT", folder.root / "capture.json", "fps")
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    for take in folder.takes.values():
+        need = sum(v.size[0] * v.size[1] * 3 * v.n_frames for v in take.videos.values())
+        if need > MEMORY_SHARE * memory:
+            raise CaptureError(f"{take.root}: its videos decode to {need / 2**30:.1f} GiB, more "
+                               f"than {MEMORY_SHARE:.0%} of this machine's "
+                               f"{memory / 2**30:.0f} GiB; split it into shorter takes",
+                               take.root)  # fmt: skip
+
+
 def square_crop(cam: PinholeCamera, size: int) -> tuple[tuple[int, int, int], PinholeCamera]:
     """The centre square ``(x0, y0, side)`` of a camera's image, and the camera of that square
     resized to ``size`` (pixel centres at integers: u' = (u - x0 + 0.5) s - 0.5)."""
@@ -223,6 +252,7 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
 
     t0 = time.perf_counter()
     folder = CaptureFolder(capture)
+    check_capture(folder)
     work = Path(work)
     report = progress or (lambda stage, frac: None)
     plates = {}
