@@ -27,10 +27,10 @@ each part comes from is chosen by a discrete optimisation solved on keyframes. H
    then what the rasterizer needs to reproduce the capture, and the neural renderer learns the
    rest (real light, hair, shadow).
 
-``TextureExtractor.static_atlas`` averages whole-atlas extractions on keyframes and fills the
-texels no view saw by pull-push from their neighbours; ``crops`` gives the per-frame mouth and
-eye rectangles, the dataset's dynamic textures, with texels unseen in a frame taken from the
-static atlas.
+The dataset stage (``dataset_stage.py``) builds on these: ``static_atlas`` averages
+whole-atlas extractions on keyframes and fills the texels no view saw by pull-push
+(``pull_push``); its per-frame crops are the dataset's dynamic mouth and eye textures, with
+texels unseen in a frame taken from the static atlas.
 """
 
 from __future__ import annotations
