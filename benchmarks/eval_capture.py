@@ -39,10 +39,10 @@ from machine import machine_line  # noqa: E402
 
 from avatar_runtime.render.head import HeadModel, load_atlas  # noqa: E402
 from training.capture.dataset_stage import (  # noqa: E402
-    _Crops,
-    _views,
+    Crops,
     capture_to_dataset,
     load_fit,
+    views_at,
 )
 from training.capture.face_mesh import MediaPipeDetector  # noqa: E402
 from training.capture.fit import FitResult  # noqa: E402
@@ -63,7 +63,7 @@ def crops_psnr(ex, fit, views_of, n, static, keyframe_every, reference, truth_di
     """Crop PSNR against the truth's crops over every frame, and the seconds it took."""
     rects = {r: getattr(ex.head, f"{r}_rect").pixels(*ex.head.atlas_size) for r in ("mouth",
                                                                                       "eyes")}
-    crops = _Crops(ex, rects, keyframe_every, reference)
+    crops = Crops(ex, rects, keyframe_every, reference)
     truth = {r: np.load(truth_dir / "takes" / "take1" / f"{r}.npy", mmap_mode="r") for r in rects}
     sq = {r: 0.0 for r in rects}
     t0 = time.perf_counter()
@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         ex0 = TextureExtractor(head0)
         sweep = {}
         for k in [int(v) for v in args.keyframes.split(",") if v]:
-            sweep[k] = crops_psnr(ex0, fit, lambda j: _views(folder, frames, j), n, atlas0, k,
+            sweep[k] = crops_psnr(ex0, fit, lambda j: views_at(folder, frames, j), n, atlas0, k,
                                   ref, truth_dir)  # fmt: skip
             print(f"keyframe every {k}: {json.dumps(sweep[k])}", flush=True)
         doc["keyframes"] = sweep

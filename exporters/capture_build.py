@@ -274,6 +274,7 @@ def serving_camera(ds) -> str:
 def _export(work: Path, out: Path, name: str, cfg: BuildConfig):
     from exporters.bundle import load_sources, write_bundle
     from training.data.dataset import CaptureDataset
+    from training.motion_bank import longest_window
 
     ds = CaptureDataset(work / "dataset")
     cam = serving_camera(ds)
@@ -281,21 +282,9 @@ def _export(work: Path, out: Path, name: str, cfg: BuildConfig):
     src = load_sources(work / "face", work / "animation", work / "renderer", size=cfg.size,
                        background=plate, renderer_light=None, head=ds.head(),
                        camera=ds.cameras[cam])  # fmt: skip
-    report = write_bundle(replace(src, bank_window=_bank_window(src)), out, name=name)
+    report = write_bundle(replace(src, bank_window=longest_window(src.animation, src.params)),
+                          out, name=name)
     return {"camera": cam, "megabytes": round(report["bytes"] / 1e6, 1)}
-
-
-def _bank_window(src) -> int:
-    """The motion bank's window: the default, or the longest training segment on the priors'
-    step grid where the capture is shorter."""
-    from math import lcm
-
-    from training.data.param_sequences import split_segments
-    from training.motion_bank import BANK_WINDOW
-
-    step = lcm(src.animation["pose_prior"].factor, src.animation["eyes_prior"].factor)
-    longest = max(len(s.x) for s in split_segments(src.params)[0])
-    return min(BANK_WINDOW, longest // step * step)
 
 
 def _proof(out: Path):

@@ -36,6 +36,16 @@ BANK_STRIDE = 128
 FORMAT = "avatar-motion-bank/1"
 
 
+def longest_window(models: dict[str, nn.Module], params: FaceParams) -> int:
+    """``BANK_WINDOW``, or where no training segment is that long (a short capture), the
+    longest segment's length on the priors' step grid."""
+    from math import lcm
+
+    step = lcm(models["pose_prior"].factor, models["eyes_prior"].factor)
+    longest = max(len(s.x) for s in split_segments(params)[0])
+    return min(BANK_WINDOW, longest // step * step)
+
+
 @torch.no_grad()
 def build_motion_bank(models: dict[str, nn.Module], params: FaceParams, *,
                       window: int = BANK_WINDOW,

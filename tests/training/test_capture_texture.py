@@ -49,29 +49,29 @@ def test_edges_of_faces_pairs_triangles_that_share_an_edge():
 
 
 def test_every_visible_triangle_gets_a_texture_close_to_the_truth(shoot):
-    """On the tiny shoot with the true geometry, every triangle some camera sees gets a label and
-    every one of its texels a colour, and the mouth crop is near the painted truth."""
+    """On the tiny shoot with the true geometry and cameras, every triangle some camera sees
+    gets a label and every one of its texels a colour, and the mouth crop is near the painted
+    truth."""
     from avatar_runtime.render.head import HeadModel
-    from training.capture.format import CaptureFolder
+    from training.capture.format import CameraCalibration, CaptureFolder
     from training.capture.texture import TextureExtractor, View
 
     capture, truth, _ = shoot
-    folder = CaptureFolder(capture)
-    take = folder.takes["take1"]
+    take = CaptureFolder(capture).takes["take1"]
     params = dict(np.load(truth / "takes" / "take1" / "params.npz"))
     head = HeadModel.load_npz(truth / "head" / "mesh.npz")
-    cams = {n: folder.cameras[n] for n in folder.cameras}
-    true_cams = json.loads((truth / "cameras.json").read_text())["cameras"]
-    assert set(true_cams) == set(cams)
+    cams = {n: CameraCalibration.model_validate(c) for n, c in
+            json.loads((truth / "cameras.json").read_text())["cameras"].items()}
     ex = TextureExtractor(head)
     i = 40
-    views = [View(cams[c], np.asarray(folder.calibration.cameras[c].dist), take.frames(c)[i])
-             for c in cams]
-    labels = ex.select_views(params["b"][i], params["pose"][i], views)
+    views = [View(cal.camera(), np.asarray(cal.dist), take.frames(c)[i])
+             for c, cal in cams.items()]  # fmt: skip
+    key = ex.keyframe(params["b"][i], params["pose"][i], views)
+    labels = key.labels
     every = np.arange(len(ex.texels.tri))
-    colour, weight = ex.extract(params["b"][i], params["pose"][i], views, labels, every)
+    colour, weight = ex.extract(params["b"][i], params["pose"][i], views, key, every)
     assert np.isfinite(colour).all() and (colour >= 0).all() and (colour <= 1).all()
-    per_view, _ = ex._frame(params["b"][i], params["pose"][i], views, every)
+    per_view, _ = ex.observe(params["b"][i], params["pose"][i], views, every)
     seen_any = np.zeros(len(every), bool)
     for vis, _, _ in per_view:
         seen_any |= vis

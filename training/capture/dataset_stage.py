@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -84,8 +85,6 @@ def square_crop(cam: PinholeCamera, size: int) -> tuple[tuple[int, int, int], Pi
     side = min(cam.width, cam.height)
     x0, y0 = (cam.width - side) // 2, (cam.height - side) // 2
     s = size / side
-    from dataclasses import replace
-
     return (x0, y0, side), replace(cam, width=size, height=size, fx=cam.fx * s, fy=cam.fy * s,
                                    cx=(cam.cx - x0 + 0.5) * s - 0.5,
                                    cy=(cam.cy - y0 + 0.5) * s - 0.5)  # fmt: skip
@@ -168,13 +167,13 @@ def fit_capture_take(folder: CaptureFolder, take: CaptureTake, frames: dict[str,
     return fit
 
 
-def _views(folder: CaptureFolder, frames: dict[str, np.ndarray], i: int) -> list[View]:
+def views_at(folder: CaptureFolder, frames: dict[str, np.ndarray], i: int) -> list[View]:
     cal = folder.calibration.cameras
     return [View(folder.cameras[c], np.asarray(cal[c].dist, np.float64), frames[c][i])
             for c in folder.cameras]  # fmt: skip
 
 
-class _Crops:
+class Crops:
     """Per-frame mouth and eye crops with the nearest keyframe's labels (computed lazily)."""
 
     def __init__(self, ex: TextureExtractor, rects: dict[str, tuple[int, int, int, int]],
@@ -190,7 +189,7 @@ class _Crops:
         if self._key is None or self._key[0] != k:
             views = views_of(k)
             key = self.ex.keyframe(fit.b[k], fit.pose[k], views, self.reference)
-            self._key = (k, key, self.ex._blend_weights(key.labels, len(views), self.idx))
+            self._key = (k, key, self.ex.blend_weights(key.labels, len(views), self.idx))
         _, key, blend = self._key
         col, wt = self.ex.extract(fit.b[i], fit.pose[i], views_of(i), key, self.idx, blend)
         out, at = {}, 0
@@ -209,7 +208,7 @@ class _Crops:
 def reference_view(ex: TextureExtractor, fit: FitResult, views: list[View], i: int) -> int:
     """The view whose colours the others are matched to: the one that sees the most texels of
     the first keyframe (the most frontal camera, as a rule)."""
-    per_view, _ = ex._frame(fit.b[i], fit.pose[i], views, ex._depth_set)
+    per_view, _ = ex.observe(fit.b[i], fit.pose[i], views, ex.depth_set)
     return int(np.argmax([vis.sum() for vis, _, _ in per_view]))
 
 
@@ -268,24 +267,24 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
     n_total = sum(folder.takes[n].n_frames for n in names)
     fits: dict[str, FitResult] = {}
     shape = None
+    spread = np.linspace(0, n_total - 1, static_keyframes).round().astype(int)
+    keys, offset = [], 0  # the static atlas's keyframes, taken while each take is decoded
     for k, name in enumerate(names):
         take = folder.takes[name]
         frames = {c: take.frames(c) for c in folder.cameras}
         fits[name] = fit_capture_take(folder, take, frames, detector, template, shape,
                                       work / "fit" / f"{name}.npz")  # fmt: skip
         shape = fits[name].shape
+        for g in spread[(spread >= offset) & (spread < offset + take.n_frames)]:
+            views = [replace(v, image=v.image.copy())  # not views of the whole take's arrays
+                     for v in views_at(folder, frames, int(g - offset))]  # fmt: skip
+            keys.append((fits[name], views, int(g - offset)))
+        offset += take.n_frames
         report("fit", (k + 1) / (2 * len(names)))
+    del frames
     identity = identity_of(shape)
     head, template_atlas, _ = build_head(identity)
     ex = TextureExtractor(head)
-    spread = np.linspace(0, n_total - 1, static_keyframes).round().astype(int)
-    keys, offset = [], 0
-    for name in names:
-        take = folder.takes[name]
-        frames = {c: take.frames(c) for c in folder.cameras}
-        for g in spread[(spread >= offset) & (spread < offset + take.n_frames)]:
-            keys.append((fits[name], _views(folder, frames, int(g - offset)), int(g - offset)))
-        offset += take.n_frames
     reference = reference_view(ex, *keys[0])
     atlas, seen = static_atlas(ex, keys, template_atlas, reference)
     seen_share = float(seen.mean())
@@ -294,6 +293,7 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
     boxes, cameras = {}, {}
     for c, cam in folder.cameras.items():
         boxes[c], cameras[c] = square_crop(cam, size)
+    small_plates = {c: _resize(p[None], boxes[c], size)[0] for c, p in plates.items()}
     rects = {r: getattr(head, f"{r}_rect").pixels(*head.atlas_size) for r in ("mouth", "eyes")}
     last = folder.takes[names[-1]]
     meta = {
@@ -314,8 +314,7 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
                     "reference_camera": list(folder.cameras)[reference],
                     "fit_rms_px": {n: float(np.nanmean(f.rms_px)) for n, f in fits.items()}},
     }  # fmt: skip
-    writer = DatasetWriter(out, meta, cameras, {c: _resize(p[None], boxes[c], size)[0]
-                                                for c, p in plates.items()})  # fmt: skip
+    writer = DatasetWriter(out, meta, cameras, small_plates)
     (Path(out) / "head").mkdir()
     head.save_npz(Path(out) / "head" / "mesh.npz")
     (Path(out) / "textures").mkdir()
@@ -331,10 +330,9 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
                         visemes=visemes, sentences=[take.transcript],
                         phonemes=alignment.phonemes)  # fmt: skip
         small = {c: _resize(frames[c], boxes[c], size) for c in folder.cameras}
-        small_plates = {c: _resize(plates[c][None], boxes[c], size)[0] for c in plates}
-        crops = _Crops(ex, rects, keyframe_every, reference)
+        crops = Crops(ex, rects, keyframe_every, reference)
         for i in range(take.n_frames):
-            got = crops.frame(fit, lambda j, fr=frames: _views(folder, fr, j), i, take.n_frames,
+            got = crops.frame(fit, lambda j, fr=frames: views_at(folder, fr, j), i, take.n_frames,
                               atlas)  # fmt: skip
             captured = {c: (small[c][i : i + 1],
                             estimate_masks(small[c][i : i + 1], small_plates[c]))

@@ -5,14 +5,15 @@ each part comes from is chosen by a discrete optimisation solved on keyframes. H
 
 1. **Texel map** (``texel_map``): every atlas texel inside a triangle gets that triangle and its
    barycentric coordinates, so its 3D point follows the posed mesh of any frame.
-2. **Visibility** per view and frame (``_project`` and ``_zbuffer``): texel points (a 2-strided
+2. **Visibility** per view and frame (``_Seen`` and ``_zbuffer``): texel points (a 2-strided
    subset) and vertices are splatted into a depth buffer of 2x2-pixel cells; a point is seen
    where it is within ``DEPTH_TOL_M`` of the nearest depth of its cell and faces the camera.
-3. **View selection on keyframes** (``select_views``): per triangle and view a data cost from
-   the viewing angle, the share of its texels seen, and its projected size (resolution), which
-   is infinite where the triangle is not seen; a Potts cost ``SEAM_COST`` per edge between
-   triangles of different views. Solved by alpha-expansion (``labelling.py``). A triangle no
-   view sees gets no label (-1). Frames between keyframes reuse the nearest keyframe's labels.
+3. **View selection on keyframes** (``TextureExtractor.keyframe``): per triangle and view a
+   data cost from the viewing angle, the share of its texels seen, and its projected size
+   (resolution), which is infinite where the triangle is not seen; a Potts cost ``SEAM_COST``
+   per edge between triangles of different views. Solved by alpha-expansion
+   (``labelling.py``). A triangle no view sees gets no label (-1). Frames between keyframes
+   reuse the nearest keyframe's labels.
 4. **Colour gains** (``TextureExtractor.keyframe``): cameras differ in exposure and white
    balance, and both drift, so on each keyframe every view gets a gain per channel, the median
    ratio of the reference view's colour to its own over the texels both see squarely
@@ -122,7 +123,7 @@ def texel_map(head: HeadModel) -> TexelMap:
 def posed(head: HeadModel, b: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World vertices (V, 3) and unit normals (V, 3) of the head at weights ``b`` and pose."""
     r = rotation_matrix(np.asarray(pose[:3], np.float64))
-    local = head.vertices + np.einsum("k,kvd->vd", b, head.blendshapes)
+    local = head.deform(b).astype(np.float64)
     n = head.normals + np.einsum("k,kvd->vd", b, head.blendshape_normals)
     n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
     return local @ r.T + np.asarray(pose[3:]), n @ r.T
@@ -204,7 +205,7 @@ class TextureExtractor:
         self.head = head
         self.texels = texels or texel_map(head)
         self.edges = edges_of_faces(head.faces)
-        self._depth_set = self.texels.select(stride=2)
+        self.depth_set = self.texels.select(stride=2)
         self._interp: dict[int, csr_matrix] = {}
 
     def _points(self, world: np.ndarray, normals: np.ndarray, idx: np.ndarray):
@@ -222,19 +223,18 @@ class TextureExtractor:
         p, n = m @ world, m @ normals
         return p, n / np.maximum(np.sqrt(np.einsum("nd,nd->n", n, n)), 1e-9)[:, None]
 
-    def _frame(self, b: np.ndarray, pose: np.ndarray, views: list[View], idx: np.ndarray):
+    def observe(self, b: np.ndarray, pose: np.ndarray, views: list[View], idx: np.ndarray):
         """Per view: visibility (N,), cosine (N,) and de-shaded colour (N, 3) of texels
         ``idx``; and the frame's posed mesh."""
         world, normals = posed(self.head, b, pose)
-        pd, nd = self._points(world, normals, self._depth_set)
+        pd, nd = self._points(world, normals, self.depth_set)
+        pd, nd = np.concatenate([pd, world]), np.concatenate([nd, normals])  # texels + vertices
         p, n = self._points(world, normals, idx)
         out = []
         for v in views:
             centre = -v.camera.rotation.T @ v.camera.translation
-            sd, s = _Seen(v, np.concatenate([pd, world])), _Seen(v, p)
-            nd_all = np.concatenate([nd, normals])
-            to_cam_d = centre - np.concatenate([pd, world])
-            front_d = (nd_all * to_cam_d).sum(1) > 0
+            sd, s = _Seen(v, pd), _Seen(v, p)
+            front_d = np.einsum("nd,nd->n", nd, centre - pd) > 0
             buf = _zbuffer(sd, front_d)
             to_cam = centre - p
             cos = (n * to_cam).sum(1) / np.maximum(np.linalg.norm(to_cam, axis=1), 1e-9)
@@ -261,14 +261,11 @@ class TextureExtractor:
                 gains[c] = np.median(ref_col[both] / col[both], axis=0)
         return Keyframe(labels, np.clip(gains, 0.5, 2.0))
 
-    def select_views(self, b: np.ndarray, pose: np.ndarray, views: list[View]) -> np.ndarray:
-        """(F,) source view of every triangle at one keyframe (-1: no view sees it)."""
-        return self._select(b, pose, views)[0]
-
     def _select(self, b: np.ndarray, pose: np.ndarray, views: list[View]):
-        idx = self._depth_set  # every other texel's row and column is enough to count
+        """(F,) source view of every triangle (-1: no view sees it), and the observations."""
+        idx = self.depth_set  # every other texel's row and column is enough to count
         tri = self.texels.tri[idx]
-        per_view, world = self._frame(b, pose, views, idx)
+        per_view, world = self.observe(b, pose, views, idx)
         n_tri = len(self.head.faces)
         count = np.bincount(tri, minlength=n_tri)
         cost = np.full((n_tri, len(views)), np.inf)
@@ -293,7 +290,7 @@ class TextureExtractor:
             labels[labelled] = alpha_expansion(cost[labelled], index[self.edges[keep]], SEAM_COST)
         return labels, per_view
 
-    def _blend_weights(self, labels: np.ndarray, n_views: int, idx: np.ndarray) -> np.ndarray:
+    def blend_weights(self, labels: np.ndarray, n_views: int, idx: np.ndarray) -> np.ndarray:
         """(V, N) blurred label indicators at texels ``idx``."""
         w, h = self.texels.size
         lab = labels[self.texels.tri]
@@ -304,16 +301,13 @@ class TextureExtractor:
             out[c] = gaussian_filter(img, SEAM_SIGMA)[self.texels.ys[idx], self.texels.xs[idx]]
         return out
 
-    def extract(self, b: np.ndarray, pose: np.ndarray, views: list[View],
-                key: Keyframe | np.ndarray, idx: np.ndarray,
-                blend: np.ndarray | None = None):  # fmt: skip
+    def extract(self, b: np.ndarray, pose: np.ndarray, views: list[View], key: Keyframe,
+                idx: np.ndarray, blend: np.ndarray | None = None):  # fmt: skip
         """Colour (N, 3) float in 0..1 and weight (N,) of texels ``idx`` in one frame, with the
-        nearest ``Keyframe`` (or bare labels: no gains), ``blend`` being its
-        ``_blend_weights`` at ``idx`` where already computed."""
-        if not isinstance(key, Keyframe):
-            key = Keyframe(np.asarray(key), np.ones((len(views), 3)))
-        per_view, _ = self._frame(b, pose, views, idx)
-        blend = self._blend_weights(key.labels, len(views), idx) if blend is None else blend
+        nearest ``Keyframe``, ``blend`` being its ``blend_weights`` at ``idx`` where already
+        computed."""
+        per_view, _ = self.observe(b, pose, views, idx)
+        blend = self.blend_weights(key.labels, len(views), idx) if blend is None else blend
         vis = np.stack([v for v, _, _ in per_view]).astype(np.float32)  # (V, N)
         cos = np.stack([c for _, c, _ in per_view]).astype(np.float32)
         col = np.stack([a for _, _, a in per_view]) * key.gains[:, None]  # (V, N, 3)
