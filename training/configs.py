@@ -71,7 +71,8 @@ class FaceTrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     autocast_bf16: bool = True
-    """bf16 autocast + channels_last on the CPU (AMX): about half the step time."""
+    """bf16 autocast + channels_last on the CPU: about half the step time with AMX. Used only
+    where the CPU has AMX (``step_loop.use_bf16``); elsewhere the run is fp32."""
 
 
 FACE_PRESETS: dict[str, FaceTrainConfig] = {
@@ -249,8 +250,8 @@ class AnimationTrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     autocast_bf16: bool = True
-    """bf16 autocast on the CPU (AMX): the animation stage's step at 250 frames, batch 32, goes
-    from 0.64 s to 0.23 s here."""
+    """bf16 autocast on the CPU: with AMX, the animation stage's step at 250 frames, batch 32,
+    goes from 0.64 s to 0.23 s. Used only where the CPU has AMX (``step_loop.use_bf16``)."""
     use_style: bool = True
     """False: the paper's ablation without the style encoder (the animation net gets z_style = 0
     and no style2d stage runs)."""
@@ -351,7 +352,9 @@ class RendererTrainConfig:
     checkpoint_every: int = 500
     seed: int = 0
     autocast_bf16: bool = True
-    """bf16 autocast + channels_last (AMX): about half the step time on this CPU."""
+    """bf16 autocast + channels_last: about half the step time with AMX. Used only where the
+    CPU has AMX (``step_loop.use_bf16``): on an AVX2-only EPYC a step took 5.5 s under bf16
+    against 0.69 s in fp32."""
 
 
 RENDERER_PRESETS: dict[str, RendererTrainConfig] = {

@@ -13,11 +13,13 @@ their ``model`` (under a weight-key ``prefix``), ``disc``, ``opt``, ``opt_d``, `
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
 from collections.abc import Sequence
 from contextlib import AbstractContextManager, nullcontext
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -80,8 +82,25 @@ def check_resume(out_dir: Any, meta: dict[str, Any], data_hash: str, saved: dict
                          "with --fresh")
 
 
+@functools.cache
+def cpu_has_amx() -> bool:
+    """Whether the CPU has AMX tiles (the ``amx_tile`` flag of Linux's /proc/cpuinfo)."""
+    try:
+        return "amx_tile" in Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+
+
+def use_bf16(requested: bool) -> bool:
+    """Whether a trainer runs bf16 autocast + channels_last: where its config asks for it and
+    the CPU has AMX. Without AMX, bf16 is emulated: on an AVX2-only AMD EPYC a cpu-preset
+    renderer step took 5.5 s under bf16 against 0.69 s in fp32 (docs/renderer.md), so the
+    trainers run fp32 there."""
+    return requested and cpu_has_amx()
+
+
 def bf16_autocast(enabled: bool) -> AbstractContextManager:
-    """bf16 autocast on the CPU (AMX) when ``enabled``, else nothing."""
+    """bf16 autocast on the CPU when ``enabled``, else nothing."""
     return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else nullcontext()
 
 

@@ -34,6 +34,7 @@ from training.data.param_sequences import SequenceSampler, split_segments
 from training.face_params import POSE, Z_EYES, Z_MOUTH, FaceParams
 from training.models.sequence_vae import sequence_kl
 from training.plots import plot_history
+from training.step_loop import use_bf16
 
 STAGES = ("priors", "animation", "style2d")
 
@@ -224,9 +225,10 @@ def train_animation(
     eyes, pose = models["eyes_prior"], models["pose_prior"]
     enc, anim, s2d = models["style_encoder"], models["animation_net"], models["style_vae_2d"]
     c = config
+    bf16 = use_bf16(c.autocast_bf16)
 
     def autocast():
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=c.autocast_bf16)
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
 
     def prior_loss(gen: torch.Generator, batch: tuple | None = None) -> dict[str, torch.Tensor]:
         x, _ = batch if batch is not None else sampler.batch(c.batch, sampler.length(gen), gen)

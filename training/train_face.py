@@ -34,7 +34,7 @@ from training.data.dataset import CaptureDataset
 from training.data.face_frames import RegionFrames, load_region
 from training.models.face_vae import REGIONS, FaceVAE, b_owners, kl_divergence, working_shape
 from training.models.patch_discriminator import PatchDiscriminator, lsgan_d_loss, lsgan_g_loss
-from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps
+from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps, use_bf16
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("l1", "b_mse", "kl", "adv_g", "adv_d")
@@ -115,12 +115,13 @@ class RegionTrainer:
         self.history: dict[str, list[float]] = {"step": [], **{k: [] for k in LOSS_TERMS}}
         self.val_history: dict[str, list[float]] = {"step": [], "l1": [], "b_rmse": []}
         self.train_s = 0.0
-        if config.autocast_bf16:
+        self.bf16 = use_bf16(config.autocast_bf16)
+        if self.bf16:
             self.model.to(memory_format=torch.channels_last)
             self.disc.to(memory_format=torch.channels_last)
 
     def _autocast(self):
-        return bf16_autocast(self.config.autocast_bf16)
+        return bf16_autocast(self.bf16)
 
     def resume(self) -> bool:
         """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
@@ -132,7 +133,7 @@ class RegionTrainer:
         c = self.config
         rows = torch.randint(len(self.train), (c.batch,), generator=self.gen)
         tex, b = self.train.batch(rows)
-        if c.autocast_bf16:
+        if self.bf16:
             tex = tex.contiguous(memory_format=torch.channels_last)
         mask = self.model.b_mask
         w_adv = adv_weight(c, self.step)
@@ -189,7 +190,8 @@ class RegionTrainer:
             "model": "FaceVAE", "region": self.region, "config": to_dict(self.config),
             "data_hash": self.data_hash, "tex_shape": list(self.tex_shape),
             "working_shape": list(self.model.shape), "b_owned": list(self.b_owned),
-            "step": self.step, "train_s": round(self.train_s, 1), "metrics": metrics,
+            "step": self.step, "train_s": round(self.train_s, 1), "bf16": self.bf16,
+            "metrics": metrics,
             "history": self.history, "val_history": self.val_history,
             "n_train": len(self.train), "n_val": len(self.val),
         }

@@ -41,7 +41,7 @@ from training.render_losses import (
     perceptual_loss,
     ramped,
 )
-from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps
+from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps, use_bf16
 
 CHECKPOINT = "last"
 LOSS_TERMS = ("perc", "adv_g", "pri", "bin", "reg", "adv_d")
@@ -121,13 +121,14 @@ class RendererTrainer:
         size = self.size = int(train.sources[0][0].shape[1])
         self.erode = max(1, round(config.erode_px * size / 256))
         self.dilate = max(1, round(config.dilate_px * size / 256))
-        if config.autocast_bf16:
+        self.bf16 = use_bf16(config.autocast_bf16)
+        if self.bf16:
             self.model.bf16 = True
             self.model.to(memory_format=torch.channels_last)
             self.disc.to(memory_format=torch.channels_last)
 
     def _autocast(self):
-        return bf16_autocast(self.config.autocast_bf16)
+        return bf16_autocast(self.bf16)
 
     def resume(self) -> bool:
         """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
@@ -146,7 +147,7 @@ class RendererTrainer:
 
     def _d_input(self, cond: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
         x = torch.cat([cond, image], 1)
-        return x.contiguous(memory_format=torch.channels_last) if self.config.autocast_bf16 else x
+        return x.contiguous(memory_format=torch.channels_last) if self.bf16 else x
 
     def train_step(self) -> dict[str, float]:
         """One generator step (and one discriminator step once w_adv > 0)."""
@@ -220,7 +221,7 @@ class RendererTrainer:
         return {
             "model": "NeuralRenderer", "config": to_dict(self.config), "data_hash": self.data_hash,
             "perceptual": self.perc.name, "size": self.size, "step": self.step,
-            "train_s": round(self.train_s, 1),
+            "train_s": round(self.train_s, 1), "bf16": self.bf16,
             "metrics": metrics, "history": self.history, "val_history": self.val_history,
             "n_train": len(self.train), "n_val": len(self.val),
         }  # fmt: skip

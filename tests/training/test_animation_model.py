@@ -153,7 +153,7 @@ def test_export_parity_of_the_runtime_parts(tmp_path) -> None:
     models = train_animation(fake_params(), tmp_path / "run", TINY, progress=False)
     results = export_animation(models, tmp_path / "onnx", data_hash="hash")
     assert set(results) == {"animation_net", "eyes_prior_decoder", "pose_prior_decoder",
-                            "style_decoder_2d"}
+                            "style_decoder_2d", "style_encoder"}
     for role, (path, report) in results.items():
         assert report.max_abs_error <= 1e-4, role
         assert metadata_props(path)["role"] == role
@@ -172,9 +172,12 @@ def test_export_parity_of_the_runtime_parts(tmp_path) -> None:
     np.testing.assert_allclose(got["Z_pose"], ref[2].numpy(), atol=1e-4)
 
 
-def test_bf16_autocast_path_trains(tmp_path) -> None:
+def test_bf16_autocast_path_trains(tmp_path, monkeypatch) -> None:
     from dataclasses import replace
 
+    import training.step_loop
+
+    monkeypatch.setattr(training.step_loop, "cpu_has_amx", lambda: True)  # the path, on any CPU
     config = replace(TINY, autocast_bf16=True, prior_steps=2, anim_steps=2, style2d_steps=2)
     models = train_animation(fake_params(), tmp_path, config, progress=False)
     for stage in STAGES:

@@ -318,3 +318,21 @@ def test_resume_continues_exactly(tiny_pairs, tmp_path) -> None:
     with pytest.raises(ValueError, match="another config"):
         train_renderer(data, pairs, tmp_path / "cut", renderer_preset("tiny", lr=1.0),
                        progress=False)
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("amx", [False, True])
+def test_bf16_runs_only_where_the_cpu_has_amx(tiny_pairs, tmp_path, monkeypatch, amx) -> None:
+    """A config asking for bf16 gets it on an AMX CPU only; elsewhere the run is fp32 (bf16
+    emulated on AVX2 made a renderer step 8x slower) and its meta says so."""
+    import training.step_loop
+    from training.checkpoints import load_checkpoint
+    from training.train_renderer import train_renderer
+
+    monkeypatch.setattr(training.step_loop, "cpu_has_amx", lambda: amx)
+    data, pairs = tiny_pairs
+    metrics = train_renderer(data, pairs, tmp_path / "run",
+                             renderer_preset("tiny", steps=1, autocast_bf16=True), progress=False)
+    assert np.isfinite(metrics["psnr"])
+    assert load_checkpoint(tmp_path / "run", "last")[1]["bf16"] is amx
+    assert training.step_loop.use_bf16(False) is False
