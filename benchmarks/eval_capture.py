@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
 
 from eval_capture_fit import errors  # noqa: E402
-from machine import machine_line  # noqa: E402
+from machine import machine_line, write_json  # noqa: E402
 
 from avatar_runtime.render.head import HeadModel, load_atlas  # noqa: E402
 from training.capture.dataset_stage import (  # noqa: E402
@@ -242,8 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {k} | {r['mouth_psnr']:.2f} dB | {r['eyes_psnr']:.2f} dB | "
                   f"{r['seconds']} s |")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        write_json(args.json, doc)
     return 0
 
 

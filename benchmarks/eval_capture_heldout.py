@@ -32,7 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
 
-from machine import machine_line  # noqa: E402
+from machine import machine_line, write_json  # noqa: E402
 
 from avatar_runtime.render.head import HeadModel, load_atlas  # noqa: E402
 from avatar_runtime.render.raster import RasterThread  # noqa: E402
@@ -128,8 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"raster masks' IoU, capture against truth: {doc['mask_iou']:.3f}; dataset stage "
           f"{doc['stage_s']} s")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
+        write_json(args.json, doc)
     return 0
 
 

@@ -178,21 +178,38 @@ class DatasetWriter:
     def finish(self, *, unlisted: tuple[str, ...] = ()) -> dict[str, Any]:
         """Hash every file into ``dataset.json``, except the manifest and the top-level folders
         named in ``unlisted`` (the builder keeps the hidden labels out of the manifest)."""
-        files = {}
-        for path in sorted(self.root.rglob("*")):
-            rel = path.relative_to(self.root)
-            if path.is_file() and rel.as_posix() != MANIFEST and rel.parts[0] not in unlisted:
-                files[rel.as_posix()] = {"sha256": sha256_file(path), "size": path.stat().st_size}
         manifest = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             **self.meta,
             "cameras": list(self.cameras),
             "takes": self.takes,
-            "files": files,
+            "files": _file_entries(self.root, unlisted),
         }
         (self.root / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True))
         return manifest
+
+
+def _file_entries(root: Path, unlisted: tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    files = {}
+    for path in sorted(root.rglob("*")):
+        rel = path.relative_to(root)
+        if path.is_file() and rel.as_posix() != MANIFEST and rel.parts[0] not in unlisted:
+            files[rel.as_posix()] = {"sha256": sha256_file(path), "size": path.stat().st_size}
+    return files
+
+
+def rehash_dataset(root: str | Path, **meta: Any) -> dict[str, Any]:
+    """Re-hash every listed file of the dataset at ``root`` into its manifest, with the
+    top-level ``meta`` fields replaced: for a tool that rewrites a dataset's files in place
+    (benchmarks/eval_capture_bundle.py). Returns the manifest."""
+    root = Path(root)
+    doc = json.loads((root / MANIFEST).read_text())
+    listed = {Path(rel).parts[0] for rel in doc["files"]}
+    unlisted = tuple(p.name for p in root.iterdir() if p.is_dir() and p.name not in listed)
+    doc = {**doc, **meta, "files": _file_entries(root, unlisted)}
+    (root / MANIFEST).write_text(json.dumps(doc, indent=1, sort_keys=True))
+    return doc
 
 
 @dataclass(frozen=True)
