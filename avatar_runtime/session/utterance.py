@@ -6,8 +6,10 @@ in silence when ``tts`` is False), ``audio`` (the user's own speech, aligned by
 ``avatar_runtime.text.timings``), ``visemes`` (format (e)), ``polly_marks`` (b),
 ``azure_visemes`` (c) or ``textgrid`` (d). Its style is a
 preset name, a 128-d ``z_style``, a point of the 2-D style space, or keyframes ``(t_s, style)``
-blended linearly over time. These pydantic models are the boundary: the server's request bodies
-are built from them, so a bad request fails here with a clear message and never reaches a model.
+blended linearly over time; each with an ``intensity`` that scales its offset from the avatar's
+neutral style (``Engine.z_style``). These pydantic models are the boundary: the server's
+request bodies are built from them, so a bad request fails here with a clear message and never
+reaches a model.
 
 ``resolve_timeline`` turns an utterance into the per-frame viseme IDs (lead and trail silence
 included) and, with TTS or audio, the speech whose PCM the frames follow.
@@ -52,6 +54,10 @@ MAX_AUDIO_B64 = 24 * 2**20
 STYLE_LIMIT = 100.0
 """Largest magnitude of one ``z_style`` or style-point component: styles live near the prior
 (components of a few units); this keeps absurd values (1e300 overflows float32) at the boundary."""
+MAX_INTENSITY = 1.5
+"""Largest ``intensity``: half again the style's own offset from neutral, past which the face
+leaves what the actor performed."""
+Intensity = Annotated[float, Field(ge=0.0, le=MAX_INTENSITY)]
 Component = Annotated[float, Field(ge=-STYLE_LIMIT, le=STYLE_LIMIT)]
 Vector = Annotated[list[Component], Field(min_length=128, max_length=128)]
 Point = tuple[Component, Component]
@@ -68,6 +74,9 @@ class StyleValue(BaseModel):
     """A 128-d style vector."""
     point: Point | None = None
     """A point of the 2-D style space (decoded by the bundle's 2-D style decoder)."""
+    intensity: Intensity = 1.0
+    """How much of the style: 0 is the avatar's neutral style, 1 the style itself, up to
+    ``MAX_INTENSITY``; it scales ``z_style``'s offset from neutral."""
 
     @model_validator(mode="after")
     def _one(self) -> StyleValue:
@@ -95,6 +104,8 @@ class Style(BaseModel):
     point: Point | None = None
     keyframes: Annotated[list[Keyframe], Field(min_length=1, max_length=MAX_KEYFRAMES)] | None \
         = None
+    intensity: Intensity | None = None
+    """``StyleValue.intensity`` of a single style (default 1); keyframes carry their own."""
 
     @model_validator(mode="before")
     @classmethod
@@ -114,6 +125,8 @@ class Style(BaseModel):
         if len(given) != 1:
             raise ValueError("a style needs exactly one of preset, z_style, point or keyframes, "
                              f"got {', '.join(given) or 'none'}")
+        if self.keyframes is not None and self.intensity is not None:
+            raise ValueError("style keyframes carry their own intensity: give it per keyframe")
         if self.keyframes is not None:
             times = [k.t_s for k in self.keyframes]
             if times != sorted(times):
@@ -123,9 +136,10 @@ class Style(BaseModel):
     def values(self) -> list[tuple[float, StyleValue]]:
         """The keyframes as (t_s, single style); a plain style is one keyframe at 0."""
         if self.keyframes is not None:
-            return [(k.t_s, StyleValue(preset=k.preset, z_style=k.z_style, point=k.point))
-                    for k in self.keyframes]
-        return [(0.0, StyleValue(preset=self.preset, z_style=self.z_style, point=self.point))]
+            return [(k.t_s, StyleValue(preset=k.preset, z_style=k.z_style, point=k.point,
+                                       intensity=k.intensity)) for k in self.keyframes]
+        return [(0.0, StyleValue(preset=self.preset, z_style=self.z_style, point=self.point,
+                                 intensity=1.0 if self.intensity is None else self.intensity))]
 
 
 class Utterance(BaseModel):

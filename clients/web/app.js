@@ -12,6 +12,7 @@ const app = {
   sayTimes: new Map(), requestIds: new Map(), speaking: null, ttffMs: null,
   audio: null, nextAudioTime: 0, errors: [], closed: null, retries: 0,
   mic: null, liveUid: null, audioChunks: new Map(), lastAlignment: null,
+  chosenStyle: null, lastStyle: null,
 };
 window.avatarApp = app;  // for tests and the curious
 
@@ -398,20 +399,33 @@ function stopMic(sendEnd = true) {
 app.startMic = startMic;
 app.stopMic = stopMic;
 
+// The chosen style ({preset} or {point}) and its label; the slider scales it from neutral.
 function setStyle(style, label) {
-  if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return;
+  app.chosenStyle = { style, label };
+  sendStyle();
+}
+
+function sendStyle() {
+  if (!app.chosenStyle || !app.ws || app.ws.readyState !== WebSocket.OPEN) return;
+  const intensity = Number($("intensity").value);
+  const style = { ...app.chosenStyle.style, intensity };
   app.ws.send(JSON.stringify({ type: "set_style", style }));
-  show("style-name", label);
+  app.lastStyle = style;
+  show("style-name", `${app.chosenStyle.label} × ${intensity.toFixed(2)}`);
 }
 
 function setUpStyles(avatar) {
+  // another avatar has other presets; the slider scales its default until one is picked
+  const fallback = avatar.default_style;
+  app.chosenStyle = fallback ? { style: { preset: fallback }, label: fallback } : null;
+  show("style-name", "(default)");
   const presets = $("presets");
   presets.replaceChildren();
   for (const p of avatar.styles) {
     const b = document.createElement("button");
     b.type = "button";
     b.textContent = p.name;
-    b.onclick = () => { setStyle(p.name, p.name); if (p.point) placeMarker(p.point); };
+    b.onclick = () => { setStyle({ preset: p.name }, p.name); if (p.point) placeMarker(p.point); };
     presets.append(b);
   }
   const map = avatar.style_map;
@@ -458,6 +472,10 @@ $("backdrop").addEventListener("drop", (event) => {
   event.preventDefault();
   const file = event.dataTransfer?.files?.[0];
   if (file) sayAudio(file).catch((e) => fail(e.message));
+});
+$("intensity").addEventListener("input", (event) => {
+  show("intensity-value", Number(event.target.value).toFixed(2));
+  sendStyle();
 });
 $("background").addEventListener("input", (event) => {
   $("backdrop").style.background = event.target.value;

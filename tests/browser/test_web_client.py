@@ -44,7 +44,13 @@ def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path, query, fm
                     img.dispatchEvent(new MouseEvent('click', {bubbles: true,
                         clientX: r.left + r.width * 0.75, clientY: r.top + r.height * 0.3}));
                     return document.getElementById('style-name').textContent; })()""")
-                assert re.fullmatch(r"\(-?\d+\.\d\d, -?\d+\.\d\d\)", style)  # a map point
+                assert re.fullmatch(r"\(-?\d+\.\d\d, -?\d+\.\d\d\) × 1\.00", style)  # a point
+                sent = await browser.js("""(() => { const s = document.getElementById('intensity');
+                    s.value = '0.5'; s.dispatchEvent(new Event('input'));
+                    return [avatarApp.lastStyle,
+                            document.getElementById('style-name').textContent]; })()""")
+                assert sent[0]["intensity"] == 0.5 and len(sent[0]["point"]) == 2
+                assert sent[1].endswith("× 0.50")  # the slider rescales the chosen style
                 await browser.js(f"avatarApp.say({SENTENCE!r})")
                 await browser.wait_for("avatarApp.speaking !== null")
                 samples = []

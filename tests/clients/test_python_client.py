@@ -136,3 +136,21 @@ def test_recorder_counts_repeated_and_missing_slots(tmp_path):
     # a slot that never came leaves its number out
     assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
         "frame_000000.png", "frame_000001.png", "frame_000004.png", "frame_000005.png"]
+
+
+def test_intensity_goes_with_the_style(server, tmp_path, capsys):
+    from clients.python.avatar_client import style
+
+    assert style("happy") == "happy" and style((0.1, 0.2)) == [0.1, 0.2]
+    assert style("happy", 0.5) == {"preset": "happy", "intensity": 0.5}
+    assert style([0.1, 0.2], 1.5) == {"point": [0.1, 0.2], "intensity": 1.5}
+    out = tmp_path / "x.webm"
+    assert main(["--url", server.url, "say", "Hi.", "--style", "happy", "--intensity", "0.5",
+                 "--out", str(out)]) == 0
+    assert len(read_video(out).frames) > 5
+    assert main(["--url", server.url, "say", "Hi.", "--style", "happy", "--intensity", "2",
+                 "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "422 invalid_request" in err and "intensity" in err
+    assert main(["--url", server.url, "say", "Hi.", "--intensity", "0.5", "--out", str(out)]) == 1
+    assert "--intensity scales a --style" in capsys.readouterr().err

@@ -21,7 +21,13 @@ from pathlib import Path
 
 import httpx
 
-from clients.python.avatar_client.client import AvatarClient, ClientError, Session, StreamClosed
+from clients.python.avatar_client.client import (
+    AvatarClient,
+    ClientError,
+    Session,
+    StreamClosed,
+    style,
+)
 from clients.python.avatar_client.recorder import Recorder
 from clients.python.avatar_client.wire import Packet
 
@@ -38,7 +44,10 @@ def style_arg(value: str) -> str | list[float]:
 
 
 def _options(args: argparse.Namespace) -> dict:
-    return {"avatar": args.avatar, "style": args.style, "tts": args.tts}
+    chosen = None if args.style is None else style(args.style, args.intensity)
+    if args.style is None and args.intensity is not None:
+        raise ClientError(0, "usage", "--intensity scales a --style: give one")
+    return {"avatar": args.avatar, "style": chosen, "tts": args.tts}
 
 
 async def _avatars(client: AvatarClient, args: argparse.Namespace) -> int:
@@ -70,9 +79,8 @@ async def _say(client: AvatarClient, args: argparse.Namespace) -> int:
             recorder = Recorder(target, session.ready["fps"], audio=args.tts or audio is not None)
             try:
                 if audio is not None:
-                    style = args.style if isinstance(args.style, str) else None
                     said = await session.say_audio(audio, transcript=args.transcript,
-                                                   style=style)
+                                                   style=session.options.get("style"))
                 else:
                     said = await session.say(args.text)
                 uid = said["utterance_id"]
@@ -201,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
             c.add_argument("--seconds", type=float, default=5.0,
                            help="with no text: how long to watch the idle stream")
         c.add_argument("--style", type=style_arg, help="a preset name, or x,y on the style map")
+        c.add_argument("--intensity", type=float,
+                       help="how much of --style: 0 neutral, 1 the style (default), up to 1.5")
         c.add_argument("--tts", action=argparse.BooleanOptionalAction, default=True,
                        help="speak text with the server's TTS (default: on)")
         c.add_argument("--avatar", help="avatar id (default: the server's default)")

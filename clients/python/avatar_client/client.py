@@ -31,6 +31,17 @@ MAX_MESSAGE = 2**24
 RESTART = 1012
 
 
+def style(preset: str | list[float] | tuple[float, float], intensity: float | None = None
+          ) -> str | list[float] | dict[str, Any]:
+    """A style for ``session``, ``say`` and ``set_style``: a preset name or a point of the
+    style map, at an ``intensity`` (0: the avatar's neutral style, 1: the style itself, up to
+    1.5; None: the server's default, 1)."""
+    if intensity is None:
+        return preset if isinstance(preset, str) else list(preset)
+    key = "preset" if isinstance(preset, str) else "point"
+    return {key: preset if isinstance(preset, str) else list(preset), "intensity": intensity}
+
+
 class ClientError(Exception):
     """The server refused a request; ``status`` and ``code`` are its HTTP status and error code."""
 
@@ -150,10 +161,13 @@ class Session:
         return await self.client.request("POST", f"/v1/sessions/{self.id}/say", json=body)
 
     async def say_audio(self, audio: bytes, *, transcript: str | None = None,
-                        style: str | None = None) -> dict:
+                        style: str | dict | None = None) -> dict:
         """Queue a recording (any container the server reads: WAV, FLAC, MP3, Ogg/WebM Opus,
         AAC/M4A) as a multipart upload; the mouth follows it and the stream carries it back.
-        Returns the ``say`` reply with ``alignment`` and ``transcript``."""
+        ``style``: a preset name or a style object (sent as JSON). Returns the ``say`` reply
+        with ``alignment`` and ``transcript``."""
+        if style is not None and not isinstance(style, str):
+            style = json.dumps(style)
         data = {k: v for k, v in (("transcript", transcript), ("style", style)) if v}
         return await self.client.request("POST", f"/v1/sessions/{self.id}/say/audio",
                                          files={"audio": ("audio", audio)}, data=data)
