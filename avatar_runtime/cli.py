@@ -6,6 +6,8 @@
   ``--audio FILE [--transcript TEXT]`` animates a recording instead, with its audio muxed in.
 * ``avatar align AUDIO [--transcript TEXT] [--json]`` prints the phoneme timings and the
   visemes at 25 fps the aligner finds in a recording (``avatar_runtime.speech``).
+* ``avatar style-from REFERENCE [--take T] [--json]`` prints the ``z_style`` of a reference
+  performance (parameters of a sidecar or a take) by the bundle's style encoder.
 * ``avatar bench [--json]`` measures the pipeline on the default bundle (``bench.py``).
 
 Commands that need more than the runtime (``avatar export``, the training commands, later
@@ -127,6 +129,32 @@ def _align(args: argparse.Namespace) -> int:
     return 0
 
 
+def _style_from(args: argparse.Namespace) -> int:
+    import json
+
+    from avatar_runtime.bundle import Role, load_bundle
+    from avatar_runtime.session.named_styles import StyleLibrary, load_reference
+
+    x = load_reference(args.reference, args.take)
+    with load_bundle(args.bundle or default_bundle()) as bundle:
+        m = bundle.manifest
+        encoder = bundle.model(Role.STYLE_ENCODER) if Role.STYLE_ENCODER in m.components else None
+        library = StyleLibrary(encoder, set(m.styles), m.fps)
+        start = round(args.start * m.fps)
+        end = None if args.seconds is None else start + round(args.seconds * m.fps)
+        z = library.encode(x[start:end])
+    frames = len(x[start:end])
+    doc = {"name": args.name, "frames": frames, "z_style": [round(float(v), 6) for v in z]}
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{args.name}: z_style of {frames} frames ({frames / m.fps:.1f} s) of "
+              f"{args.reference}; say it with {{\"style\": {{\"z_style\": [...]}}}} "
+              "(--json prints the vector), or POST the reference to "
+              "/v1/avatars/{id}/styles to name it on a server")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from avatar_runtime.bench import run_bench
 
@@ -164,6 +192,18 @@ def _add_runtime_commands(sub) -> None:
     p.add_argument("--max-seconds", type=float, default=600.0, help="longest audio accepted")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_align)
+
+    p = sub.add_parser("style-from", help="the z_style of a reference performance (the "
+                       "bundle's style encoder)")
+    p.add_argument("reference", type=Path, help="parameters (T, 518): .npy, a face-parameters "
+                   ".npz (avatar face-artifacts) or .json (frames, or sidecar frame messages)")
+    p.add_argument("--take", help="the take of a face-parameters .npz")
+    p.add_argument("--start", type=float, default=0.0, help="seconds into the reference")
+    p.add_argument("--seconds", type=float, help="how much of it (default: to its end)")
+    p.add_argument("--name", default="example", help="the style's name in the output")
+    p.add_argument("--bundle", type=Path, default=None, help="bundle (default avatars/default)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_style_from)
 
     p = sub.add_parser("bench", help="measure the runtime on this machine (per stage, fps, TTFF)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

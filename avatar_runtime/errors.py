@@ -20,8 +20,9 @@ WebSocket codes in one place. Messages are one sentence and name the file or inp
     │   └── TimingError             phoneme/viseme timings are malformed (names the bad item)
     ├── TTSError                    speech synthesis failed
     │   └── TTSUnavailableError     no TTS engine (names the packages to install)
-    └── AudioError                  audio in cannot be decoded, or holds no speech to align
-        └── RecognizerUnavailableError  no speech recognizer (names the package to install)
+    ├── AudioError                  audio in cannot be decoded, or holds no speech to align
+    │   └── RecognizerUnavailableError  no speech recognizer (names the package to install)
+    └── StyleLimitError             an avatar keeps its cap of styles named from examples
 """
 
 from __future__ import annotations
@@ -124,3 +125,7 @@ class AudioError(AvatarError):
 
 class RecognizerUnavailableError(AudioError):
     """Audio without a transcript needs the speech recognizer, which cannot be loaded."""
+
+
+class StyleLimitError(AvatarError):
+    """An avatar keeps its cap of styles named from examples already (the server: 409)."""

@@ -5,7 +5,9 @@ animation net (dynamic batch and length), the two prior decoders and the 2D styl
   -> ``x_mouth`` (B, T, 256), ``Z_eyes`` (B, T/4, 128), ``Z_pose`` (B, T/16, 128);
 * ``eyes_prior_decoder``: ``Z_eyes`` (B, T', 128) -> ``x_eyes`` (B, 4 T', 256), per-frame z_eyes;
 * ``pose_prior_decoder``: ``Z_pose`` (B, T', 128) -> ``x_pose`` (B, 16 T', 6), per-frame pose;
-* ``style_decoder_2d``: ``style_2d`` (B, 2) -> ``z_style`` (B, 128).
+* ``style_decoder_2d``: ``style_2d`` (B, 2) -> ``z_style`` (B, 128);
+* ``style_encoder``: ``x`` (B, T, 518) -> ``z_style`` (B, 128), the encoder's mean, for styles
+  from an example (dynamic T).
 
 Capitals mark the priors' latent sequences (the paper's bold Z); ``z_eyes`` stays the face
 decoder's per-frame input.
@@ -22,7 +24,12 @@ from torch import nn
 from avatar_runtime.bundle.manifest import Role
 from exporters.onnx_export import export_onnx
 from exporters.parity import ParityReport, check_parity
-from exporters.wrappers import AnimationNetExport, PriorDecoderExport, StyleDecoder2DExport
+from exporters.wrappers import (
+    AnimationNetExport,
+    PriorDecoderExport,
+    StyleDecoder2DExport,
+    StyleEncoderExport,
+)
 
 
 def _export(module: nn.Module, example: list[torch.Tensor], out_dir: Path, role: Role,
@@ -36,7 +43,7 @@ def _export(module: nn.Module, example: list[torch.Tensor], out_dir: Path, role:
 def export_animation(
     models: dict[str, nn.Module], out_dir: str | Path, *, data_hash: str = "unknown"
 ) -> dict[str, tuple[Path, ParityReport]]:
-    """Export the four runtime models of ``models`` (``train_animation`` output) and check each
+    """Export the five runtime models of ``models`` (``train_animation`` output) and check each
     against torch; returns role -> (path, parity report).
 
     The animation net's parity runs on random viseme IDs (the shared random-input helper only
@@ -63,6 +70,12 @@ def export_animation(
                    (["style_2d"], ["z_style"]), {"style_2d": {0: "B"}, "z_style": {0: "B"}}, meta)
     results[Role.STYLE_DECODER_2D.value] = (
         path, check_parity(s2d, path, input_names=["style_2d"], output_names=["z_style"]))
+    enc = StyleEncoderExport(models["style_encoder"].eval())
+    path = _export(enc, [torch.zeros(1, 64, 518)], out_dir, Role.STYLE_ENCODER,
+                   (["x"], ["z_style"]), {"x": {0: "B", 1: "T"}, "z_style": {0: "B"}}, meta)
+    results[Role.STYLE_ENCODER.value] = (
+        path, check_parity(enc, path, input_names=["x"], output_names=["z_style"],
+                           sizes={"T": 100}))
     net = AnimationNetExport(models["animation_net"].eval())
     names = (["visemes", "z_style"], ["x_mouth", "Z_eyes", "Z_pose"])
     axes = {"visemes": {0: "B", 1: "T"}, "z_style": {0: "B"}, "x_mouth": {0: "B", 1: "T"},

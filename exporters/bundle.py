@@ -31,7 +31,8 @@ from exporters.onnx_export import tensor_specs
 
 PROVE_TEXT = "Hello, I am your assistant."
 """The utterance every new bundle must render before it is moved into place."""
-STYLE_MAP_GRID, STYLE_MAP_CELL = 5, 96
+STYLE_MAP_GRID, STYLE_MAP_CELL, STYLE_MAP_STRIP = 5, 96, 3
+"""The bundle's style map: 5 x 5 cells, each a strip of 3 faces of 96 px."""
 
 
 @dataclass
@@ -161,7 +162,7 @@ def _style_map(src: BundleSources, path: Path) -> dict[str, Any]:
         src.animation, src.face["mouth"], src.face["eyes"], src.head, src.atlas,
         style_to_2d(src.animation, z),
         {n: np.array(p["point_2d"]) for n, p in src.presets.items()},
-        grid=STYLE_MAP_GRID, cell=STYLE_MAP_CELL)
+        grid=STYLE_MAP_GRID, cell=STYLE_MAP_CELL, strip=STYLE_MAP_STRIP)
     image.save(path, optimize=True)
     return {"image": path.name, "extent": extent, "box": box}
 

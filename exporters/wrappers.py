@@ -64,6 +64,18 @@ class StyleDecoder2DExport(nn.Module):
         return self.vae.decode(point)
 
 
+class StyleEncoderExport(nn.Module):
+    """A parameter sequence x (B, T, 518) -> z_style (B, 128), the mean of q(z_style | X):
+    what the presets are made of (``training.animation_infer.style_of``)."""
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.encoder(x)[0]
+
+
 class RendererExport(nn.Module):
     """The neural renderer as the runtime calls it: the raster's ``i_orig`` (B, 4, H, W) float
     in [0, 1] (RGB + the binary mask as alpha) -> ``rgba`` (B, 4, H, W) in [0, 1], colour =

@@ -114,5 +114,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # say and render take audio: base64 is 4/3 of the bytes, plus the rest of the request
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes,
                        large_bytes=settings.max_audio_bytes * 4 // 3 + settings.max_body_bytes,
-                       large_suffixes=("/say", "/say/audio", "/v1/render"))
+                       large_suffixes=("/say", "/say/audio", "/v1/render", "/styles"))
     return app

@@ -53,6 +53,9 @@ class Avatar:
         out: dict[str, Any] = {"id": self.id, "name": m.name, "fps": m.fps,
                                "width": self.engine.size[0], "height": self.engine.size[1],
                                "default_style": self.engine.default_style, "styles": styles,
+                               "named_styles": self.engine.named_styles.names(),
+                               "styles_from_examples": self.engine.named_styles.encoder
+                               is not None,
                                "formats": list(VIDEO_FORMATS), "tier": self.engine.tier}
         sm = m.style_map
         out |= {
@@ -99,6 +102,7 @@ def load_avatar(path: Path, settings: Settings, metrics: Metrics) -> Avatar:
             raise AvatarError(f"warm-up of {path.name} gave frames of shape {frames.shape}")
         warmup_ms = (time.perf_counter() - t0) * 1e3
         engine.idle.enabled = settings.idle_loops
+        engine.named_styles.cap = settings.max_named_styles
         capacity = calibrate_avatar(engine, settings)
         log.info("avatar %s: %s", path.name, capacity.describe())
         if not capacity.realtime:

@@ -33,6 +33,7 @@ from avatar_runtime.errors import (
     ParameterError,
     RecognizerUnavailableError,
     RenderError,
+    StyleLimitError,
     TextError,
     TTSError,
     TTSUnavailableError,
@@ -110,6 +111,8 @@ def from_avatar_error(exc: AvatarError) -> ApiError:
         return Unavailable(str(exc), code="bundle_invalid")
     if isinstance(exc, RenderError):
         return Unavailable(str(exc), code="render_failed")
+    if isinstance(exc, StyleLimitError):
+        return Conflict(str(exc), code="too_many_styles")
     return Conflict(str(exc))  # e.g. a session that is closed or stopped after an error
 
 

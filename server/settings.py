@@ -111,6 +111,9 @@ class Settings(BaseSettings):
     """Largest encoded audio of one ``say`` (REST: JSON base64 or multipart); its body may be
     this, base64-encoded, plus ``max_body_bytes``. Its length is capped by
     ``max_utterance_s``."""
+    max_named_styles: Annotated[int, Field(ge=0, le=1024)] = 32
+    """Styles named from examples (``POST /v1/avatars/{id}/styles``) each avatar keeps; they
+    live in the process's memory, about 1 KB each."""
     ws_max_message_bytes: Annotated[int, Field(ge=1024, le=2**24)] = 65536
     """Largest WebSocket message a client may send (uvicorn closes 1009 above it)."""
     ticket_ttl_s: Annotated[float, Field(gt=0, le=600)] = 30.0

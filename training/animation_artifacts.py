@@ -147,7 +147,8 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
     z = style_of(shipped, [params.x[w.take][w.start:w.stop] for w in windows])
     points = style_to_2d(shipped, z)
     image, _, _ = style_map_over(shipped, mouth, eyes, head, atlas, points,
-                                 {n: np.array(p["point_2d"]) for n, p in presets.items()})
+                                 {n: np.array(p["point_2d"]) for n, p in presets.items()},
+                                 cell=128, strip=3)
     save_style_map(image, out / "style_map.jpg")
     if docs is not None:
         docs = Path(docs)

@@ -144,6 +144,9 @@ class Role(StrEnum):
     RENDERER_UNET = "renderer_unet"
     RENDERER_UNET_LIGHT = "renderer_unet_light"
     """Optional: the lighter quality tier's refiner (``Engine.TIERS``), same contract."""
+    STYLE_ENCODER = "style_encoder"
+    """Optional: ``x`` (B, T, 518) -> ``z_style`` (B, 128), for styles from an example
+    (``avatar_runtime/session/named_styles.py``); bundles exported before 2026-12-22 lack it."""
 
 
 class Dims(BaseModel):

@@ -41,6 +41,7 @@ from avatar_runtime.profiles import Profile, resolve_profile
 from avatar_runtime.render.raster import RasterThread
 from avatar_runtime.render.refine import Refiner
 from avatar_runtime.session.idle import IdleLoops
+from avatar_runtime.session.named_styles import StyleLibrary
 from avatar_runtime.session.scheduler import FrameScheduler, acquire_shared, release_shared
 from avatar_runtime.session.utterance import StyleValue
 from avatar_runtime.text.frontend import TextFrontend
@@ -49,6 +50,8 @@ from avatar_runtime.text.sentences import MAX_TEXT_CHARS
 MOUTH, EYES, POSE = slice(0, 256), slice(256, 512), slice(512, 518)
 TIERS: dict[str, Role] = {"full": Role.RENDERER_UNET, "light": Role.RENDERER_UNET_LIGHT}
 """Quality tiers, best first, and the bundle role of each one's refiner."""
+NEUTRAL_PRESET = "neutral"
+"""The preset an intensity of 0 goes to, where a bundle has it (``Engine.neutral_z``)."""
 
 
 class StageTimes:
@@ -153,6 +156,10 @@ class Engine:
         self.mouth = model(Role.FACE_MOUTH_DECODER)
         self.eyes = model(Role.FACE_EYES_DECODER)
         self.style_2d = model(Role.STYLE_DECODER_2D)
+        self.named_styles = StyleLibrary(
+            model(Role.STYLE_ENCODER) if Role.STYLE_ENCODER in b.manifest.components else None,
+            set(b.manifest.styles), self.fps)
+        """Styles from an example, by name, for this process (``named_styles.py``)."""
         if renderer is None:
             for name, role in TIERS.items():
                 if role in b.manifest.components:
@@ -197,24 +204,45 @@ class Engine:
 
         return default_aligner()
 
+    @property
+    def neutral_z(self) -> np.ndarray:
+        """The (128,) ``z_style`` an intensity of 0 gives: the preset named ``neutral`` where
+        the bundle has one (the evaluator names presets after the hidden styles), else zeros,
+        the style encoder's prior mean (a captured actor's presets have no names)."""
+        preset = self.manifest.styles.get(NEUTRAL_PRESET)
+        return (np.zeros(128, np.float32) if preset is None
+                else np.asarray(preset.z_style, np.float32))  # fmt: skip
+
     def z_style(self, style: StyleValue | None) -> np.ndarray:
         """The (128,) float32 ``z_style`` of ``style`` (None: the bundle's default preset; for a
-        bundle without presets, zeros, the style encoder's prior mean).
+        bundle without presets, zeros, the style encoder's prior mean), at its intensity i:
+        ``(1 - i) neutral_z + i z``, exact at i = 0 and i = 1.
 
         Raises:
             ParameterError: an unknown preset, or no style given to a bundle without presets.
         """
+        z = self._z_of(style)
+        i = 1.0 if style is None else style.intensity
+        if i == 1.0:
+            return z
+        return ((1.0 - i) * self.neutral_z + np.float32(i) * z).astype(np.float32)
+
+    def _z_of(self, style: StyleValue | None) -> np.ndarray:
         if style is None:
             if self.default_style is None:
                 return np.zeros(128, np.float32)
             style = StyleValue(preset=self.default_style)
         if style.preset is not None:
             preset = self.manifest.styles.get(style.preset)
-            if preset is None:
-                known = ", ".join(sorted(self.manifest.styles)) or "none"
+            if preset is not None:
+                return np.asarray(preset.z_style, np.float32)
+            named = self.named_styles.get(style.preset)
+            if named is None:
+                known = ", ".join([*sorted(self.manifest.styles),
+                                   *self.named_styles.names()]) or "none"
                 raise ParameterError(f"unknown style preset {style.preset!r}; this avatar has: "
                                      f"{known}")
-            return np.asarray(preset.z_style, np.float32)
+            return named.z_style
         if style.z_style is not None:
             return np.asarray(style.z_style, np.float32)
         point = np.asarray([style.point], np.float32)

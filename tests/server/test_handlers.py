@@ -123,6 +123,8 @@ def test_session_say_interrupt_delete(client):
     stopped = client.post(f"/v1/sessions/{sid}/interrupt", json={}).json()["interrupted"]
     assert set(stopped) == {body["utterance_id"], timed["utterance_id"]}
     assert client.post(f"/v1/sessions/{sid}/style", json={"style": [0.1, 0.1]}).json()["ok"]
+    assert client.post(f"/v1/sessions/{sid}/style",
+                       json={"style": {"point": [0.1, 0.1], "intensity": 0.5}}).json()["ok"]
     assert client.delete(f"/v1/sessions/{sid}").status_code == 204
     assert_error(client.get(f"/v1/sessions/{sid}"), 404)
     assert_error(client.delete(f"/v1/sessions/{sid}"), 404)
@@ -131,6 +133,8 @@ def test_session_say_interrupt_delete(client):
 @pytest.mark.parametrize("bad", [
     {"text": ""},
     {"text": "hi", "style": "nobody"},
+    {"text": "hi", "style": {"preset": "neutral", "intensity": 1.51}},
+    {"text": "hi", "style": {"keyframes": [{"t_s": 0, "preset": "neutral"}], "intensity": 1}},
     {"text": "hi", "phonemes": []},
     {"visemes": [{"viseme": "aa", "start_s": 0.0, "end_s": 1e9}]},
     {"visemes": [{"viseme": "aa", "start_s": 0.5, "end_s": 0.1}]},

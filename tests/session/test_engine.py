@@ -108,3 +108,29 @@ def test_styles_resolve_from_presets_vectors_and_points(engine) -> None:
         StyleValue(preset="happy_3")))
     with pytest.raises(ParameterError, match="sad"):  # lists the known presets
         engine.z_style(StyleValue(preset="gloomy"))
+
+
+def test_intensity_scales_the_offset_from_neutral(engine) -> None:
+    from pydantic import ValidationError
+
+    from avatar_runtime.session import Style, StyleValue
+
+    neutral, sad = (np.asarray(engine.manifest.styles[k].z_style, np.float32)
+                    for k in ("neutral", "sad"))
+    assert np.array_equal(engine.neutral_z, neutral)
+    at = lambda i: engine.z_style(StyleValue(preset="sad", intensity=i))  # noqa: E731
+    assert np.array_equal(at(0.0), neutral) and np.array_equal(at(1.0), sad)
+    np.testing.assert_allclose(at(0.5), (neutral + sad) / 2, atol=1e-6)
+    np.testing.assert_allclose(at(1.5) - neutral, 1.5 * (sad - neutral), atol=1e-5)
+    vec = engine.z_style(StyleValue(z_style=[0.5] * 128, intensity=0.0))
+    assert np.array_equal(vec, neutral)  # vectors and points scale from neutral too
+    keyed = Style.model_validate({"keyframes": [{"t_s": 0, "preset": "sad", "intensity": 0.5},
+                                                {"t_s": 1, "preset": "sad"}]})
+    assert [v.intensity for _, v in keyed.values()] == [0.5, 1.0]
+    assert Style.model_validate({"preset": "sad", "intensity": 0.25}).values()[0][1].intensity \
+        == 0.25
+    for bad in ({"preset": "sad", "intensity": 1.6}, {"preset": "sad", "intensity": -0.1},
+                {"preset": "sad", "intensity": "strong"},
+                {"keyframes": [{"t_s": 0, "preset": "sad"}], "intensity": 0.5}):
+        with pytest.raises(ValidationError):
+            Style.model_validate(bad)

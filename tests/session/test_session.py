@@ -269,3 +269,31 @@ def test_two_sessions_share_an_engine_and_close_apart(engine) -> None:
     assert 10 <= n_a <= 12
     mine = [i for i in items_b if isinstance(i, VideoFrame) and i.utterance_id == uid_b]
     assert len(mine) == frames_b
+
+
+def test_intensity_zero_is_neutral_and_one_is_the_preset_on_the_runtime_path(engine) -> None:
+    """Frame for frame, with the same seed: intensity 0 renders the neutral preset, intensity 1
+    the preset itself, and 0.5 another style (the offset from neutral, halved)."""
+
+    async def frames(style) -> np.ndarray:
+        async with AvatarSession(engine, realtime=False, seed=0) as s:
+            uid = await s.say({"text": "Hello there.", "tts": False, "style": style})
+            items = await _until_end(s, uid)
+        return np.stack([i.rgba for i in items
+                         if isinstance(i, VideoFrame) and i.utterance_id == uid])
+
+    async def run() -> dict:
+        styles = {"neutral": "neutral", "angry": "angry",
+                  "angry@0": {"preset": "angry", "intensity": 0.0},
+                  "angry@1": {"preset": "angry", "intensity": 1.0},
+                  "angry@0.5": {"preset": "angry", "intensity": 0.5}}
+        return {k: await frames(v) for k, v in styles.items()}
+
+    got = asyncio.run(run())
+    assert np.array_equal(got["angry@0"], got["neutral"])
+    assert np.array_equal(got["angry@1"], got["angry"])
+    assert not np.array_equal(got["angry"], got["neutral"])
+    # halfway is another style (not a pixel midpoint: the motion bank picks its head motion by
+    # the nearest z_style)
+    assert not np.array_equal(got["angry@0.5"], got["neutral"])
+    assert not np.array_equal(got["angry@0.5"], got["angry"])
