@@ -51,7 +51,8 @@ class BuildConfig:
     renderer_preset: str
     """The training presets of ``training/configs.py``."""
     presets: int
-    """Style presets (k-means clusters), at most one per training window."""
+    """The most style presets (k-means clusters): k is chosen by the best silhouette
+    (``style_presets.choose_k``), at most one per training window."""
     renderer: dict[str, Any] | None = None
     """Overrides of the renderer preset (the tiny preset's 2 steps learn no matte)."""
 
@@ -211,13 +212,17 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     err = fp16_error(models, params)
     half = err <= FP16_TOLERANCE
     shipped = {k: half_rounded(m) for k, m in models.items()} if half else models
-    k = max(1, min(cfg.presets, len(training_windows(params))))
-    found = find_presets(shipped, params, k=k)
+    found = find_presets(shipped, params, k=None,
+                         k_max=max(1, min(cfg.presets, len(training_windows(params)))))
+    k = len(found.z_style)
     sizes = np.bincount(found.assign, minlength=k)
+    how = (f"k = {k} by the best silhouette, {found.silhouettes[k]:.3f}" if found.silhouettes
+           else "too few windows to choose k")
     presets = {f"style-{i + 1}": {"z_style": [float(v) for v in found.z_style[i]],
                                   "point_2d": [float(v) for v in found.point_2d[i]],
                                   "description": f"k-means cluster {i + 1} of {sizes[i]} "
-                                                 "training windows (unnamed: no style labels)"}
+                                                 f"training windows ({how}; unnamed: no style "
+                                                 "labels)"}
                for i in range(k)}  # fmt: skip
     out = work / "animation"
     out.mkdir(parents=True, exist_ok=True)
@@ -227,7 +232,8 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
         "models": list(models), "weights_dtype": "float16" if half else "float32",
         "fp16_max_error_std": err}, dtype=torch.float16 if half else None)  # fmt: skip
     (out / "presets.json").write_text(json.dumps(presets, indent=2) + "\n")
-    return {"presets": k}
+    return {"presets": k, "silhouettes": {str(q): round(s, 3)
+                                          for q, s in found.silhouettes.items()}}
 
 
 def _renderer(work: Path, cfg: BuildConfig, progress: bool):

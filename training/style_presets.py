@@ -9,7 +9,7 @@ hidden labels) names them after looking at them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from torch import nn
@@ -35,6 +35,8 @@ class Presets:
     """(take, start, stop) of every clustered window."""
     assign: np.ndarray
     """(N,) the cluster of each window."""
+    silhouettes: dict[int, float] = field(default_factory=dict)
+    """k -> mean silhouette, where k was chosen by ``choose_k`` (else empty)."""
 
 
 def training_windows(params: FaceParams) -> list[tuple[str, int, int]]:
@@ -50,13 +52,39 @@ intensities ramp; with k = 4 the neutral and angry windows share one cluster (we
 docs/animation.md)."""
 
 
-def find_presets(models: dict[str, nn.Module], params: FaceParams, k: int = PRESETS_K,
-                 seed: int = 0) -> Presets:
-    """Cluster the training windows' z_style into ``k`` presets (k-means, 20 restarts)."""
+def silhouettes(z: np.ndarray, ks: range, seed: int = 0) -> dict[int, float]:
+    """Mean silhouette of k-means with each k of ``ks`` on the rows of ``z`` (k < len(z)):
+    how much closer each window is to its own cluster than to the next one, -1 to 1."""
+    from sklearn.cluster import KMeans
+    from sklearn.metrics import silhouette_score
+
+    out = {}
+    for k in ks:
+        if 2 <= k < len(z):
+            labels = KMeans(n_clusters=k, n_init=20, random_state=seed).fit_predict(z)
+            out[k] = float(silhouette_score(z, labels))
+    return out
+
+
+def choose_k(z: np.ndarray, k_max: int, seed: int = 0) -> tuple[int, dict[int, float]]:
+    """The number of styles the windows ``z`` hold, by the best mean silhouette over
+    k = 2 .. ``k_max`` (1 where there are too few windows to compare two); returns (k, the
+    silhouettes)."""
+    scores = silhouettes(z, range(2, k_max + 1), seed)
+    return (max(scores, key=scores.get) if scores else 1), scores
+
+
+def find_presets(models: dict[str, nn.Module], params: FaceParams, k: int | None = PRESETS_K,
+                 seed: int = 0, k_max: int = PRESETS_K) -> Presets:
+    """Cluster the training windows' z_style into ``k`` presets (k-means, 20 restarts); with
+    ``k`` None, into as many as ``choose_k`` finds (at most ``k_max``)."""
     from sklearn.cluster import KMeans
 
     spans = training_windows(params)
     z = style_of(models, [params.x[t][a:b] for t, a, b in spans])
+    scores: dict[int, float] = {}
+    if k is None:
+        k, scores = choose_k(z, k_max, seed)
     km = KMeans(n_clusters=k, n_init=20, random_state=seed).fit(z)
     centres = km.cluster_centers_.astype(np.float32)
-    return Presets(centres, style_to_2d(models, centres), spans, km.labels_)
+    return Presets(centres, style_to_2d(models, centres), spans, km.labels_, scores)
