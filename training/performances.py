@@ -30,8 +30,16 @@ _CHUNK = 128
 
 @torch.no_grad()
 def perform_params(face: str | Path, frames: tuple[int, ...], seed: int, *, fps: int = 25,
-                   progress: bool = True) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """(x, visemes): take ``perfN`` -> (T, 518) float32 parameters and (T,) viseme IDs."""
+                   progress: bool = True, force_styles: list[tuple[str, float]] | None = None,
+                   style_values: dict[str, dict[str, float]] | None = None,
+                   ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(x, visemes): take ``perfN`` -> (T, 518) float32 parameters and (T,) viseme IDs.
+
+    ``force_styles``: one ``(style, intensity)`` per take for the whole take (default: the
+    actor's drawn timelines); ``style_values``: the style table (``perform_take``). Both are for
+    evaluation takes, whose styles the evaluation knows."""
+    if force_styles is not None and len(force_styles) != len(frames):
+        raise ValueError(f"{len(force_styles)} forced styles for {len(frames)} takes")
     from avatar_runtime.text.frontend import TextFrontend
     from training.data.motion import perform_take
     from training.data.textures import TexturePainter
@@ -45,7 +53,9 @@ def perform_params(face: str | Path, frames: tuple[int, ...], seed: int, *, fps:
     bar = tqdm(total=sum(frames), desc="perform", unit="frame", disable=not progress)
     for k, (n, seq) in enumerate(zip(frames, np.random.SeedSequence(seed).spawn(len(frames)),
                                      strict=True)):
-        perf = perform_take(head, frontend, n, np.random.default_rng(seq), fps=fps)
+        perf = perform_take(head, frontend, n, np.random.default_rng(seq), fps=fps,
+                            force_style=None if force_styles is None else force_styles[k],
+                            style_values=style_values)
         x = np.zeros((n, N_PARAMS), np.float32)
         x[:, POSE] = perf.pose
         for i in range(0, n, _CHUNK):

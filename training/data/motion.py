@@ -318,6 +318,7 @@ def perform_take(
     fps: int = 25,
     force_style: tuple[str, float] | None = None,
     whole_sentences: bool = False,
+    style_values: dict[str, dict[str, float]] | None = None,
 ) -> Performance:
     """Perform one take: styles, script, and every frame's expression weights, gaze and pose.
 
@@ -329,6 +330,7 @@ def perform_take(
         fps: frames per second.
         force_style: ``(name, intensity)`` for one style over the whole take (tests, figures).
         whole_sentences: no sentence cut at the take's end (``write_script``).
+        style_values: the style table (``style_modulation``; default ``STYLE_VALUES``).
 
     Returns:
         The ``Performance``.
@@ -346,7 +348,7 @@ def perform_take(
         raise ValueError(f"the head lacks the expressions {', '.join(missing)}")
     r_style, r_script, r_mouth, r_face, r_eyes, r_gaze, r_head = rng.spawn(7)
     timeline = style_timeline(n_frames, r_style, fps=fps, force_style=force_style)
-    mod = style_modulation(timeline, fps=fps)
+    mod = style_modulation(timeline, fps=fps, values=style_values)
     script = write_script(
         n_frames, r_script, frontend, lambda s: float(mod["rate"][min(int(s * fps), n_frames - 1)]),
         fps=fps, whole_sentences=whole_sentences,

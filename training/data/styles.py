@@ -85,6 +85,22 @@ STYLE_VALUES: dict[str, dict[str, float]] = {
 #: Intensities of non-neutral segments are uniform in this range.
 INTENSITY_RANGE = (0.4, 1.0)
 
+MEAN_CHANNELS: tuple[str, ...] = (
+    "smile", "frown", "spread", "round", "sneer", "eyelid", "brow", "brow_inner", "gaze_pitch",
+    "head_pitch",
+)  # fmt: skip
+"""The channels that move a parameter's mean (an offset added to a target or a posture); the
+others scale or time the motion: its amplitude, tempo, blinks, gaze and head rhythm."""
+
+
+def dynamics_only(
+    values: dict[str, dict[str, float]] = STYLE_VALUES,
+) -> dict[str, dict[str, float]]:
+    """The style table with every ``MEAN_CHANNELS`` entry at its neutral value: styles that
+    differ in their dynamics alone (the evaluation's harder styles, ``style_dynamics``)."""
+    return {s: {c: v for c, v in table.items() if c not in MEAN_CHANNELS}
+            for s, table in values.items()}
+
 
 @dataclass(frozen=True, eq=False)
 class StyleTimeline:
@@ -214,7 +230,11 @@ def _hann_smooth(x: np.ndarray, width: int) -> np.ndarray:
 
 
 def style_modulation(
-    timeline: StyleTimeline, *, fps: int = 25, blend_s: float = 0.5
+    timeline: StyleTimeline,
+    *,
+    fps: int = 25,
+    blend_s: float = 0.5,
+    values: dict[str, dict[str, float]] | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-frame modulation channels of a style timeline (table in the module docstring).
 
@@ -226,6 +246,8 @@ def style_modulation(
         timeline: the take's styles.
         fps: frames per second.
         blend_s: length of the cross-fade at segment boundaries (0: none).
+        values: the style table (default ``STYLE_VALUES``; ``dynamics_only()`` for the
+            evaluation's mean-free styles); a style it lacks is an error.
 
     Returns:
         ``MODULATION_CHANNELS`` -> (T,) float32 arrays.
@@ -233,12 +255,16 @@ def style_modulation(
     _check_fps(fps)
     if not blend_s >= 0:
         raise ValueError(f"blend_s must be >= 0, not {blend_s!r}")
+    values = STYLE_VALUES if values is None else values
+    missing = [s for s in STYLES if s not in values]
+    if missing:
+        raise ValueError(f"the style table lacks {', '.join(missing)}")
     width = round(blend_s * fps)
     intensity = timeline.intensity.astype(np.float64)  # (T,)
     out: dict[str, np.ndarray] = {}
     for channel in MODULATION_CHANNELS:
         neutral = NEUTRAL_VALUES[channel]
-        table = np.array([STYLE_VALUES[s].get(channel, neutral) - neutral for s in STYLES])  # (S,)
+        table = np.array([values[s].get(channel, neutral) - neutral for s in STYLES])  # (S,)
         raw = neutral + intensity * table[timeline.labels]  # (T,)
         out[channel] = _hann_smooth(raw, width).astype(np.float32)
     return out

@@ -272,13 +272,13 @@ def transfer(models: dict[str, nn.Module], presets: dict[str, np.ndarray], geome
     return out
 
 
-def _untrained_encoder_like(models: dict[str, nn.Module]) -> dict[str, nn.Module]:
-    """The probe's baseline: a randomly initialised style encoder with the trained one's input
-    statistics (what the architecture alone gives)."""
+def untrained_encoder_like(models: dict[str, nn.Module], seed: int = 0) -> dict[str, nn.Module]:
+    """The probe's baseline: a randomly initialised style encoder (initialised from ``seed``)
+    with the trained one's input statistics (what the architecture alone gives)."""
     from training.models.style_encoder import StyleEncoder
 
     trained = models["style_encoder"]
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     fresh = StyleEncoder(trained.config)
     fresh.stats.load_state_dict(trained.stats.state_dict())
     return {"style_encoder": fresh.eval()}
@@ -303,7 +303,7 @@ def evaluate_animation(root: str | Path, params: FaceParams, models: dict[str, n
     labels = np.array([w.label for w in windows])
     groups = np.array([w.segment for w in windows])
     probe = probe_accuracy(z, labels, groups)
-    untrained = probe_accuracy(style_of(_untrained_encoder_like(models), spans), labels, groups)
+    untrained = probe_accuracy(style_of(untrained_encoder_like(models), spans), labels, groups)
     feats = np.stack([motion_features(x, geometry, params.fps) for x in spans])
     moved = transfer(models, presets, geometry, (feats, labels, groups), styles, params.fps)
     return {
