@@ -428,6 +428,8 @@ function setUpStyles(avatar) {
     b.onclick = () => { setStyle({ preset: p.name }, p.name); if (p.point) placeMarker(p.point); };
     presets.append(b);
   }
+  showNamedStyles(avatar.named_styles || []);
+  $("named").hidden = !avatar.styles_from_examples;
   const map = avatar.style_map;
   const img = $("map-img");
   if (!map) { img.hidden = true; return; }
@@ -443,6 +445,28 @@ function setUpStyles(avatar) {
   };
 }
 
+// Styles made from an example (POST /v1/avatars/{id}/styles) live on the server process; the
+// refresh button lists the ones made since the page opened.
+function showNamedStyles(names) {
+  const box = $("named-styles");
+  box.replaceChildren();
+  for (const name of names) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.textContent = name;
+    b.title = "a style made from an example";
+    b.onclick = () => { setStyle({ preset: name }, name); $("marker").hidden = true; };
+    box.append(b);
+  }
+  $("named-none").hidden = names.length > 0;
+}
+
+async function refreshNamedStyles() {
+  const listed = await api("GET", `/v1/avatars/${encodeURIComponent(app.avatar.id)}/styles`);
+  showNamedStyles(listed.styles.map((s) => s.name));
+}
+app.refreshNamedStyles = refreshNamedStyles;
+
 function placeMarker([x, y]) {
   const img = $("map-img"), marker = $("marker");
   const [left, top, width, height] = app.avatar.style_map.box;
@@ -457,6 +481,7 @@ setInterval(() => show("fps", app.frameTimes.length ? String(app.frameTimes.leng
 window.addEventListener("error", (event) => fail(event.message));
 window.addEventListener("unhandledrejection", (event) => fail(event.reason?.message || event.reason));
 $("say-form").addEventListener("submit", (event) => { event.preventDefault(); say($("text").value); });
+$("named-refresh").addEventListener("click", () => refreshNamedStyles().catch((e) => fail(e.message)));
 $("stop").addEventListener("click", () => app.ws?.send(JSON.stringify({ type: "interrupt" })));
 $("mic").addEventListener("click", () => {
   if (app.mic) stopMic();

@@ -14,6 +14,7 @@ import re
 import shutil
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 
@@ -157,6 +158,21 @@ def test_the_page_lets_the_user_pick_the_avatar(tiny_bundle, tmp_path):
                 await browser.wait_for(f"avatarApp.framesDrawn > {drawn} + 5")
                 assert (await browser.js("document.getElementById('state').textContent")
                         ).startswith("streaming")
+                # a style named from an example shows as a button after a refresh, and speaks
+                assert await browser.js("document.getElementById('named').hidden") is False
+                ref = np.random.default_rng(0).normal(0, 1, (80, 518)).round(3).tolist()
+                async with httpx.AsyncClient(base_url=server.url) as http:
+                    made = await http.post("/v1/avatars/tiny/styles",
+                                           json={"name": "calm", "params": ref})
+                assert made.status_code == 201, made.text
+                await browser.js("document.getElementById('named-refresh').click()")
+                await browser.wait_for("document.querySelectorAll('#named-styles button')"
+                                       ".length === 1")
+                sent = await browser.js("""(() => {
+                    document.querySelector('#named-styles button').click();
+                    return [avatarApp.lastStyle,
+                            document.getElementById('style-name').textContent]; })()""")
+                assert sent == [{"preset": "calm", "intensity": 1}, "calm × 1.00"]
                 assert await browser.js("avatarApp.errors") == []
                 assert browser.page_errors() == []
 

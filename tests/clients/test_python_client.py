@@ -154,3 +154,26 @@ def test_intensity_goes_with_the_style(server, tmp_path, capsys):
     assert "422 invalid_request" in err and "intensity" in err
     assert main(["--url", server.url, "say", "Hi.", "--intensity", "0.5", "--out", str(out)]) == 1
     assert "--intensity scales a --style" in capsys.readouterr().err
+
+
+def test_styles_named_from_an_example(server):
+    from clients.python.avatar_client import ClientError
+
+    ref = np.random.default_rng(0).normal(0, 1, (80, 518))
+
+    async def go() -> None:
+        async with AvatarClient(server.url) as client:
+            made = await client.name_style("tiny", "calm", ref)
+            assert made["name"] == "calm" and made["frames"] == 80 and len(made["z_style"]) == 128
+            assert [s["name"] for s in (await client.named_styles("tiny"))["styles"]] == ["calm"]
+            async with await client.session(style={"preset": "calm", "intensity": 0.5}) as s:
+                assert s.ready["type"] == "ready"
+            with pytest.raises(ClientError) as short:
+                await client.name_style("tiny", "short", ref[:10])
+            assert short.value.status == 422 and "too short" in str(short.value)
+            await client.forget_style("tiny", "calm")
+            with pytest.raises(ClientError) as gone:
+                await client.forget_style("tiny", "calm")
+            assert gone.value.status == 404
+
+    asyncio.run(go())

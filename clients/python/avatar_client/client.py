@@ -102,6 +102,22 @@ class AvatarClient:
     async def avatar(self, avatar_id: str) -> dict:
         return await self.request("GET", f"/v1/avatars/{avatar_id}")
 
+    async def name_style(self, avatar_id: str, name: str, params: Any) -> dict:
+        """Name the style of a reference performance: ``params`` (frames, 518) at the avatar's
+        fps (a sidecar's ``params``, 2.5 to 60 s) -> ``{name, frames, z_style}``. The name then
+        works as a preset on this server process."""
+        rows = [[float(v) for v in row] for row in params]
+        return await self.request("POST", f"/v1/avatars/{avatar_id}/styles",
+                                  json={"name": name, "params": rows})
+
+    async def named_styles(self, avatar_id: str) -> dict:
+        """``{"styles": [{name, frames, z_style}], "cap": n}``: the styles named from examples."""
+        return await self.request("GET", f"/v1/avatars/{avatar_id}/styles")
+
+    async def forget_style(self, avatar_id: str, name: str) -> None:
+        """Forget a named style (``ClientError`` 404 if there is none)."""
+        await self.request("DELETE", f"/v1/avatars/{avatar_id}/styles/{name}")
+
     async def session(self, **options: Any) -> Session:
         """Create a session (``avatar``, ``style``, ``tts``, ``sidecar``) and open its stream."""
         session = Session(self, options)
