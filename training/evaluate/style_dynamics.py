@@ -33,18 +33,22 @@ from typing import Any
 
 import numpy as np
 
-from training.data.styles import STYLES, dynamics_only
+from training.data.styles import INTENSITY_RANGE, NEUTRAL, STYLES, dynamics_only
 from training.evaluate.animation_eval import WINDOW, probe_accuracy
 
 CACHE = Path("runs/style-dynamics")
 
 
 def evaluation_takes(face: str | Path, takes_per_style: int, seconds: float, seed: int, *,
+                     dynamics: bool = True, intensity: float | None = 1.0,
                      cache: Path | None = CACHE,
                      progress: bool = True) -> tuple[list[np.ndarray], np.ndarray]:
     """(x per take (T, 518), style label per take): ``takes_per_style`` takes of every style in
-    ``STYLES``, performed with the ``dynamics_only`` table and encoded by the face model
-    (``perform_params``); cached under ``cache`` by face weights, seed and sizes."""
+    ``STYLES``, each in one style, encoded by the face model (``perform_params``).
+
+    ``dynamics``: the ``dynamics_only`` style table (else the actor's own); ``intensity``: of
+    every styled take (None: uniform in ``INTENSITY_RANGE``, drawn from ``seed``, as the
+    actor's segments are). Cached under ``cache`` by face weights and all of the above."""
     from training.performances import perform_params
 
     n = round(seconds * 25)
@@ -52,16 +56,21 @@ def evaluation_takes(face: str | Path, takes_per_style: int, seconds: float, see
         raise ValueError(f"need at least one take per style of at least {WINDOW / 25:g} s, not "
                          f"{takes_per_style} of {seconds:g} s")
     labels = np.repeat(np.arange(len(STYLES)), takes_per_style)  # (N,)
+    drawn = np.random.default_rng(seed).uniform(*INTENSITY_RANGE, len(labels))
+    levels = [0.0 if k == NEUTRAL else float(drawn[i] if intensity is None else intensity)
+              for i, k in enumerate(labels)]
     face = Path(face)
     weights = b"".join((face / f"{r}.safetensors").read_bytes() for r in ("mouth", "eyes"))
-    key = hashlib.sha256(weights + f"{seed}:{takes_per_style}:{n}".encode()).hexdigest()[:16]
+    tag = f"{seed}:{takes_per_style}:{n}:{dynamics}:{intensity}"
+    key = hashlib.sha256(weights + tag.encode()).hexdigest()[:16]
     path = None if cache is None else cache / f"takes-{key}.npz"
     if path is not None and path.is_file():
         with np.load(path) as f:
             return [f[f"x{i}"].astype(np.float32) for i in range(len(labels))], f["labels"]
     x, _ = perform_params(face, (n,) * len(labels), seed, progress=progress,
-                          force_styles=[(STYLES[k], 1.0) for k in labels],
-                          style_values=dynamics_only())
+                          force_styles=[(STYLES[k], v) for k, v in zip(labels, levels,
+                                                                        strict=True)],
+                          style_values=dynamics_only() if dynamics else None)
     xs = list(x.values())
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
