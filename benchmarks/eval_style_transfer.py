@@ -19,7 +19,13 @@ happy). Beside them: the statistics classifier on the animation net alone (the p
 motion, ``animate``: what ``animation_eval``'s transfer measures), and each classifier's own
 accuracy on truth windows of held-out takes (can the style be read at all?).
 
-    .venv/bin/python benchmarks/eval_style_transfer.py [--takes 4] [--json runs/transfer.json]
+``--strength shipped cycle`` also evaluates the presets pushed from neutral by their
+cycle-consistent gains (``style_presets.strength_gains``: the least push at which the style
+encoder reads the net's output back as the preset; found without labels), beside the presets
+as shipped, in the same run.
+
+    .venv/bin/python benchmarks/eval_style_transfer.py [--takes 4] [--strength shipped cycle]
+        [--json runs/transfer.json]
 """
 
 from __future__ import annotations
@@ -61,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--takes", type=int, default=4, help="truth takes per style")
     p.add_argument("--seconds", type=float, default=20.0, help="seconds per truth take")
     p.add_argument("--seed", type=int, default=24)
+    p.add_argument("--strength", nargs="+", choices=("shipped", "cycle"), default=["shipped"],
+                   help="the presets to evaluate: as shipped, and/or pushed from neutral by "
+                        "their cycle-consistent gains (style_presets.strength_gains)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     from sklearn.decomposition import PCA
@@ -106,25 +115,44 @@ def main(argv: list[str] | None = None) -> int:
                       for i, s in spans])
 
     sentences = sentence_visemes()
-    styles_at = {(name, i): (1 - i) * neutral + i * z
-                 for name, z in presets.items() for i in INTENSITIES}
-    net_alone = {k: [animate(models, v, z) for v in sentences] for k, z in styles_at.items()}
+    variants = {"shipped": presets}
+    gains = {}
+    if "cycle" in args.strength:
+        from training.face_params import load_params
+        from training.style_presets import script_visemes, strength_gains
+
+        names = list(presets)
+        g, _ = strength_gains(models, np.stack([presets[n] for n in names]), neutral,
+                              script_visemes(load_params(args.artifacts / "face" / "params.npz")))
+        gains = {n: float(v) for n, v in zip(names, g, strict=True)}
+        variants["cycle"] = {n: neutral + gains[n] * (presets[n] - neutral) for n in names}
+        print("cycle-consistent preset gains: " + ", ".join(f"{n} {v:g}"
+                                                           for n, v in gains.items()))
+    variants = {k: v for k, v in variants.items() if k in args.strength}
+
+    def generate(engine: Engine, chosen: dict[str, np.ndarray]) -> tuple[dict, dict]:
+        styles_at = {(name, i): (1 - i) * neutral + i * z
+                     for name, z in chosen.items() for i in INTENSITIES}
+        rng = np.random.default_rng(args.seed)
+        net = {k: [animate(models, v, z) for v in sentences] for k, z in styles_at.items()}
+        run = {k: [engine.animator.whole(v, z, engine.motion.latents(z, len(v), rng))
+                   for v in sentences] for k, z in styles_at.items()}
+        return net, run
 
     with Engine(args.bundle) as engine:
         if engine.motion is None:
             raise SystemExit(f"{args.bundle} has no motion bank: the runtime path needs one")
-        rng = np.random.default_rng(args.seed)
-        made = {k: [engine.animator.whole(v, z, engine.motion.latents(z, len(v), rng))
-                    for v in sentences] for k, z in styles_at.items()}
-        print(f"performed {len(xs)} truth takes and {len(made) * len(sentences)} sequences "
+        made = {k: generate(engine, v) for k, v in variants.items()}
+        print(f"performed {len(xs)} truth takes and "
+              f"{len(made) * 2 * len(presets) * len(INTENSITIES) * len(sentences)} sequences "
               f"({time.perf_counter() - t0:.0f} s)")
         t1 = time.perf_counter()
         frames = [pixel_frames(np.concatenate([engine.render(x[j:j + 50:2])
                                                for j in range(0, len(x), 50)])) for x in xs]
         n_truth = sum(len(f) for f in frames)
-        made_px = {k: [pixel_frames(engine.render(x[::2])) for x in seqs]
-                   for k, seqs in made.items()}
-        n_made = sum(len(f) for seqs in made_px.values() for f in seqs)
+        made_px = {var: {k: [pixel_frames(engine.render(x[::2])) for x in seqs]
+                         for k, seqs in run.items()} for var, (_, run) in made.items()}
+        n_made = sum(len(f) for m in made_px.values() for seqs in m.values() for f in seqs)
         render_s = time.perf_counter() - t1
     print(f"rendered {n_truth} truth and {n_made} generated frames at "
           f"{engine.size[0]} px in {render_s:.0f} s")
@@ -134,40 +162,48 @@ def main(argv: list[str] | None = None) -> int:
         c = pca.transform(f)
         return np.concatenate([c.mean(0), c.std(0)])
 
-    pixels = np.stack([pixel_features(frames[i][s // 2:(s + WINDOW) // 2]) for i, s in spans])
-    result = {"machine": machine_line(), "truth_takes": len(xs), "truth_windows": len(spans),
-              "sentences": len(sentences), "presets": list(presets), "intensities": INTENSITIES,
-              "render_s": render_s, "frames_rendered": n_truth + n_made, "styles": list(STYLES)}
     def statistics_of(seqs: dict) -> Callable[[tuple[str, float]], list[np.ndarray]]:
         return lambda k: [motion_features(x, geometry, manifest.fps)[cols] for x in seqs[k]]
 
-    for kind, truth, of in (
-            ("statistics", stats, statistics_of(made)),
-            ("statistics_net_alone", stats, statistics_of(net_alone)),
-            ("pixels", pixels, lambda k: [pixel_features(f) for f in made_px[k]])):
-        clf = linear_classifier().fit(truth, labels)
-        out = {"classifier_cv_accuracy": probe_accuracy(truth, labels, groups,
-                                                        folds=min(6, len(xs)))}
-        for i in INTENSITIES:
-            named = {name: [STYLES[c] for c in clf.predict(np.stack(of((name, i))))]
-                     for name in presets}
-            hits = [s == preset_style(n) for n, got in named.items() for s in got]
-            out[f"i={i:g}"] = {"accuracy": float(np.mean(hits)), "predicted": named}
-        result[kind] = out
+    pixels = np.stack([pixel_features(frames[i][s // 2:(s + WINDOW) // 2]) for i, s in spans])
+    result = {"machine": machine_line(), "truth_takes": len(xs), "truth_windows": len(spans),
+              "sentences": len(sentences), "presets": list(presets), "intensities": INTENSITIES,
+              "render_s": render_s, "frames_rendered": n_truth + n_made, "styles": list(STYLES),
+              "cycle_gains": gains}
+    classifiers = {"statistics": stats, "pixels": pixels}
+    fitted = {k: linear_classifier().fit(v, labels) for k, v in classifiers.items()}
+    result["classifier_cv_accuracy"] = {k: probe_accuracy(v, labels, groups, folds=min(6, len(xs)))
+                                        for k, v in classifiers.items()}
+    rows = []
+    for var, (net, run) in made.items():
+        for kind, clf, of in (
+                ("statistics", "statistics", statistics_of(run)),
+                ("statistics_net_alone", "statistics", statistics_of(net)),
+                ("pixels", "pixels", lambda k, var=var: [pixel_features(f)
+                                                         for f in made_px[var][k]])):
+            out = {}
+            for i in INTENSITIES:
+                named = {name: [STYLES[c] for c in fitted[clf].predict(np.stack(of((name, i))))]
+                         for name in presets}
+                hits = [s == preset_style(n) for n, got in named.items() for s in got]
+                out[f"i={i:g}"] = {"accuracy": float(np.mean(hits)), "predicted": named}
+            result[f"{var}/{kind}"] = out
+            rows.append((var, kind, clf))
 
     print(f"\ntruth: {len(xs)} takes of {args.seconds:g} s (seed {args.seed}), {len(spans)} "
           f"windows; {len(presets)} presets x {len(sentences)} sentences")
-    print("| classifier | own CV on truth | " + " | ".join(f"transfer, i = {i:g}"
-                                                        for i in INTENSITIES) + " |")
-    print("|---|---|" + "---|" * len(INTENSITIES))
-    for kind in ("statistics", "statistics_net_alone", "pixels"):
-        r = result[kind]
-        print(f"| {kind} | {r['classifier_cv_accuracy']:.1%} | "
+    print("| presets | classifier | own CV on truth | "
+          + " | ".join(f"transfer, i = {i:g}" for i in INTENSITIES) + " |")
+    print("|---|---|---|" + "---|" * len(INTENSITIES))
+    for var, kind, clf in rows:
+        r = result[f"{var}/{kind}"]
+        print(f"| {var} | {kind} | {result['classifier_cv_accuracy'][clf]:.1%} | "
               + " | ".join(f"{r[f'i={i:g}']['accuracy']:.1%}" for i in INTENSITIES) + " |")
-    for kind in ("statistics", "pixels"):
-        print(f"\n{kind}, i = 1:")
-        for name, got in result[kind]["i=1"]["predicted"].items():
-            print(f"  {name}: {', '.join(got)}")
+    for var, kind, _ in rows:
+        if kind != "statistics_net_alone":
+            print(f"\n{var}, {kind}, i = 1:")
+            for name, got in result[f"{var}/{kind}"]["i=1"]["predicted"].items():
+                print(f"  {name}: {', '.join(got)}")
     print(f"\n({time.perf_counter() - t0:.0f} s in all)")
     if args.json:
         write_json(args.json, result)

@@ -202,7 +202,12 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     from training.configs import animation_preset
     from training.evaluate.face_eval import half_rounded
     from training.face_params import load_params
-    from training.style_presets import find_presets, training_windows
+    from training.style_presets import (
+        apply_strength,
+        find_presets,
+        script_visemes,
+        training_windows,
+    )
     from training.train_animation import train_animation
 
     params = load_params(work / "face" / "params.npz")
@@ -224,6 +229,8 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
                                                  f"training windows ({how}; unnamed: no style "
                                                  "labels)"}
                for i in range(k)}  # fmt: skip
+    origin = np.zeros(found.z_style.shape[1], np.float32)  # no neutral: the runtime's zeros
+    presets = apply_strength(shipped, presets, origin, script_visemes(params))
     out = work / "animation"
     out.mkdir(parents=True, exist_ok=True)
     weights = {f"{n}.{key}": v for n, m in models.items() for key, v in m.state_dict().items()}

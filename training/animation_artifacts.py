@@ -9,7 +9,8 @@
   meta holds the config, the final training losses and the evaluation;
 * ``no_style.safetensors`` + ``.json``: the ablation's animation net alone (its priors are the
   main run's, checked equal), so the evaluation can be rerun from the artifacts;
-* ``presets.json``: the style presets (``style_presets.py``), named by the evaluator;
+* ``presets.json``: the style presets (``style_presets.py``), named by the evaluator and
+  pushed from neutral by their cycle-consistent gains (``apply_strength``);
 * ``style_map.jpg``: the style map (``style_map.py``), also copied to ``docs``;
 * ``scores.md`` / ``eval.json``: the evaluation (``training/evaluate/animation_eval.py``).
 
@@ -42,7 +43,7 @@ from training.evaluate.face_eval import half_rounded
 from training.evaluate.style_pictures import plot_style_space
 from training.face_params import FaceParams, load_params, merge_params
 from training.style_map import save_style_map, style_map_over
-from training.style_presets import find_presets
+from training.style_presets import apply_strength, find_presets, script_visemes
 
 FP16_TOLERANCE = 0.01
 """Largest change fp16 weights may make to any output parameter, in its standard deviations."""
@@ -115,6 +116,9 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
                       "description": f"k-means cluster {i} of {sizes[i]} training windows "
                                      f"(4 s); named {name} after its capture windows"}
                for i, name in enumerate(names)}
+    origin = (np.array(presets["neutral"]["z_style"], np.float32) if "neutral" in presets
+              else np.zeros(found.z_style.shape[1], np.float32))  # the runtime's intensity 0
+    presets = apply_strength(shipped, presets, origin, script_visemes(trained_on))
     vectors = {n: np.array(p["z_style"], np.float32) for n, p in presets.items()}
     no_style = ablation_models["animation_net"]
     no_style = half_rounded(no_style) if half else no_style  # evaluated as it is stored

@@ -315,6 +315,34 @@ def _animation_artifacts(args: argparse.Namespace) -> int:
     return 0
 
 
+def _strengthen_presets(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from training.animation_infer import load_animation_models
+    from training.face_params import load_params
+    from training.style_presets import apply_strength, script_visemes
+
+    path = Path(args.animation) / "presets.json"
+    try:
+        presets = json.loads(path.read_text())
+        models, _ = load_animation_models(args.animation)
+        params = load_params(Path(args.face) / "params.npz")
+    except (ValueError, OSError) as exc:
+        raise AvatarError(str(exc)) from exc
+    first = next(iter(presets.values()))
+    origin = (np.array(presets["neutral"].get("centre", presets["neutral"]["z_style"]),
+                       np.float32) if "neutral" in presets
+              else np.zeros(len(first["z_style"]), np.float32))
+    out = apply_strength(models, presets, origin, script_visemes(params))
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    for name, p in out.items():
+        print(f"{name}: x{p['gain']:g}  {p['description']}")
+    print(f"wrote {path}; 'avatar export' puts them in the bundle")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """An argument parser with the offline commands only (``avatar`` itself is
     ``avatar_runtime.cli``, which adds these through ``register``)."""
@@ -416,6 +444,14 @@ def register(sub) -> None:
                    help="artifact folder (artifacts/animation)")
     p.add_argument("--docs", help="also write the style map, 2D plot and loss curves here")
     p.set_defaults(func=_animation_artifacts)
+    p = sub.add_parser("strengthen-presets",
+                       help="push each preset from neutral until the net shows it "
+                            "(cycle-consistent gains; idempotent)")
+    p.add_argument("--animation", default="artifacts/animation",
+                   help="the animation artifact folder whose presets.json to rewrite")
+    p.add_argument("--face", default="artifacts/face",
+                   help="face artifacts (the training script's visemes)")
+    p.set_defaults(func=_strengthen_presets)
     from training.cli_renderer import add_renderer_commands
 
     add_renderer_commands(sub)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from torch import nn
 
-from training.animation_infer import style_of, style_to_2d
+from training.animation_infer import animate, style_of, style_to_2d
 from training.data.param_sequences import split_segments
 from training.face_params import FaceParams
 
@@ -88,3 +88,78 @@ def find_presets(models: dict[str, nn.Module], params: FaceParams, k: int | None
     km = KMeans(n_clusters=k, n_init=20, random_state=seed).fit(z)
     centres = km.cluster_centers_.astype(np.float32)
     return Presets(centres, style_to_2d(models, centres), spans, km.labels_, scores)
+
+
+GAINS = tuple(round(1.0 + 0.1 * i, 1) for i in range(11))
+"""Preset strengths ``strength_gains`` tries: 1.0 to 2.0."""
+
+
+def strength_gains(models: dict[str, nn.Module], presets: np.ndarray, origin: np.ndarray,
+                   visemes: list[np.ndarray],
+                   gains: tuple[float, ...] = GAINS) -> tuple[np.ndarray, np.ndarray]:
+    """How far each preset must be pushed from ``origin`` for the model to *show* it, found
+    without labels (cycle consistency): the animation net speaks ``visemes`` (windows of the
+    training script) at ``origin + g (preset - origin)``, the style encoder reads the result
+    back, and ``reach`` is how far along the preset's direction it lands, 1 being the preset
+    itself. An MSE-trained net says less than its input style asks (the priors' mean motion, a
+    muted mouth), so the reach at g = 1 falls short; the gain is the smallest g of ``gains``
+    whose reach is 1 (the largest if none is). A preset at the origin keeps g = 1.
+
+    Returns:
+        (gains (k,), reach at g = 1 (k,)).
+    """
+    out, first = [], []
+    for m in np.asarray(presets, np.float32):
+        d = m - origin
+        n2 = float(d @ d)
+        if n2 < 1e-12:
+            out.append(1.0)
+            first.append(1.0)
+            continue
+        chosen = gains[-1]
+        for g in gains:
+            read = style_of(models, [animate(models, v, origin + g * d) for v in visemes])
+            reach = float(((read - origin) @ d).mean() / n2)
+            if g == gains[0]:
+                first.append(reach)
+            if reach >= 1.0:
+                chosen = g
+                break
+        out.append(chosen)
+    return np.array(out, np.float32), np.array(first, np.float32)
+
+
+def script_visemes(params: FaceParams, n: int = 8) -> list[np.ndarray]:
+    """``n`` windows of ``PRESET_WINDOW`` frames of the training takes' visemes, spread evenly
+    over all of them: what ``strength_gains`` has the presets speak."""
+    spans = training_windows(params)
+    if not spans:  # a short capture: its whole training segments
+        train, _ = split_segments(params)
+        if not train:
+            raise ValueError("no training frames to have the presets speak")
+        return [s.visemes for s in train[:n]]
+    picks = np.linspace(0, len(spans) - 1, min(n, len(spans))).round().astype(int)
+    return [params.visemes[spans[i][0]][spans[i][1]:spans[i][2]] for i in picks]
+
+
+def apply_strength(models: dict[str, nn.Module], presets: dict[str, dict], origin: np.ndarray,
+                   visemes: list[np.ndarray]) -> dict[str, dict]:
+    """``presets`` (``presets.json`` entries) pushed from ``origin`` by their
+    ``strength_gains``: each entry's ``z_style`` becomes ``origin + gain (centre - origin)`` and
+    its ``point_2d`` that vector's point; ``centre`` keeps the cluster centre and ``gain`` the
+    push. Gains are always found from the centre, so applying it twice changes nothing."""
+    names = list(presets)
+    centres = np.stack([np.asarray(presets[n].get("centre", presets[n]["z_style"]), np.float32)
+                        for n in names])
+    gains, reach = strength_gains(models, centres, np.asarray(origin, np.float32), visemes)
+    pushed = origin[None] + gains[:, None] * (centres - origin[None])
+    points = style_to_2d(models, pushed.astype(np.float32))
+    out = {}
+    for i, n in enumerate(names):
+        desc = presets[n].get("description", "").split(" (pushed ")[0]
+        out[n] = {**presets[n], "z_style": [float(v) for v in pushed[i]],
+                  "point_2d": [float(v) for v in points[i]],
+                  "centre": [float(v) for v in centres[i]], "gain": round(float(gains[i]), 3),
+                  "description": f"{desc} (pushed x{gains[i]:g} from neutral: the net showed "
+                                 f"{reach[i]:.2f} of the centre)"}
+    return out

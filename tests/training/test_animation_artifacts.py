@@ -37,10 +37,16 @@ def test_weights_load_with_their_meta(models) -> None:
 def test_presets_are_valid_bundle_styles(models) -> None:
     presets = json.loads((ART / "presets.json").read_text())
     assert len(presets) == PRESETS_K
+    origin = np.array(presets["neutral"]["centre"])
     for name, preset in presets.items():
         TypeAdapter(Name).validate_python(name)  # a valid bundle style name
-        style = StylePreset.model_validate(preset)
+        style = StylePreset.model_validate({k: preset[k] for k in ("z_style", "point_2d",
+                                                                    "description")})
         assert len(style.z_style) == 128 and style.point_2d is not None, name
+        # the shipped vector is the cluster centre pushed from neutral by its gain
+        assert 1.0 <= preset["gain"] <= 2.0, name
+        np.testing.assert_allclose(style.z_style, origin + preset["gain"] * (
+            np.array(preset["centre"]) - origin), atol=1e-5)
     assert (ART / "style_map.jpg").stat().st_size > 10_000
 
 

@@ -22,3 +22,31 @@ def test_the_silhouette_finds_as_many_clusters_as_there_are_styles(styles):
 def test_too_few_windows_give_one_preset():
     assert choose_k(np.zeros((2, 128)), k_max=6) == (1, {})
     assert set(silhouettes(np.random.default_rng(0).normal(size=(4, 8)), range(2, 7))) == {2, 3}
+
+
+@pytest.mark.parametrize(("shown", "gain"), [(0.5, 2.0), (0.8, 1.3), (1.1, 1.0), (0.3, 2.0)])
+def test_the_gain_is_the_least_push_at_which_the_model_shows_the_preset(monkeypatch, shown, gain):
+    """A model that shows ``shown`` of any style offset it is asked for needs the smallest gain
+    g with shown * g >= 1 (capped at 2); a preset at the origin keeps 1."""
+    import training.style_presets as sp
+
+    origin = np.full(128, 0.25, np.float32)
+    monkeypatch.setattr(sp, "animate", lambda models, v, z: np.asarray(z)[None])
+    monkeypatch.setattr(sp, "style_of", lambda models, xs: np.stack(
+        [origin + shown * (x[0] - origin) for x in xs]))
+    presets = np.stack([origin + np.linspace(-1, 1, 128, dtype=np.float32), origin])
+    gains, reach = sp.strength_gains({}, presets, origin, [np.zeros(10, np.int64)] * 2)
+    np.testing.assert_allclose(gains, [gain, 1.0])
+    np.testing.assert_allclose(reach, [shown, 1.0], rtol=1e-5)
+
+
+def test_script_visemes_are_windows_of_the_training_takes():
+    from pathlib import Path
+
+    from training.face_params import load_params
+    from training.style_presets import PRESET_WINDOW, script_visemes
+
+    params = load_params(Path(__file__).resolve().parents[2] / "artifacts" / "face" / "params.npz")
+    windows = script_visemes(params, 5)
+    assert len(windows) == 5 and all(len(w) == PRESET_WINDOW for w in windows)
+    assert all(w.dtype.kind in "iu" and w.max() < 15 for w in windows)
