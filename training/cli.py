@@ -328,14 +328,15 @@ def _strengthen_presets(args: argparse.Namespace) -> int:
     try:
         presets = json.loads(path.read_text())
         models, _ = load_animation_models(args.animation)
-        params = load_params(Path(args.face) / "params.npz")
-    except (ValueError, OSError) as exc:
-        raise AvatarError(str(exc)) from exc
-    first = next(iter(presets.values()))
-    origin = (np.array(presets["neutral"].get("centre", presets["neutral"]["z_style"]),
-                       np.float32) if "neutral" in presets
-              else np.zeros(len(first["z_style"]), np.float32))
-    out = apply_strength(models, presets, origin, script_visemes(params))
+        visemes = script_visemes(load_params(Path(args.face) / "params.npz"))
+        first = next(iter(presets.values()))
+        origin = (np.array(presets["neutral"].get("centre", presets["neutral"]["z_style"]),
+                           np.float32) if "neutral" in presets
+                  else np.zeros(len(first["z_style"]), np.float32))  # the runtime's intensity 0
+    except (ValueError, OSError, KeyError, StopIteration) as exc:
+        raise AvatarError(f"{path}: {exc}") from exc
+    out = apply_strength(models, presets, origin, visemes,
+                         "neutral" if "neutral" in presets else "the zero style")
     path.write_text(json.dumps(out, indent=2) + "\n")
     for name, p in out.items():
         print(f"{name}: x{p['gain']:g}  {p['description']}")

@@ -143,15 +143,17 @@ def script_visemes(params: FaceParams, n: int = 8) -> list[np.ndarray]:
 
 
 def apply_strength(models: dict[str, nn.Module], presets: dict[str, dict], origin: np.ndarray,
-                   visemes: list[np.ndarray]) -> dict[str, dict]:
+                   visemes: list[np.ndarray], origin_name: str = "neutral") -> dict[str, dict]:
     """``presets`` (``presets.json`` entries) pushed from ``origin`` by their
     ``strength_gains``: each entry's ``z_style`` becomes ``origin + gain (centre - origin)`` and
     its ``point_2d`` that vector's point; ``centre`` keeps the cluster centre and ``gain`` the
-    push. Gains are always found from the centre, so applying it twice changes nothing."""
+    push; ``origin_name`` says in the description what the origin is. Gains are always found
+    from the centre, so applying it twice changes nothing."""
+    origin = np.asarray(origin, np.float32)
     names = list(presets)
     centres = np.stack([np.asarray(presets[n].get("centre", presets[n]["z_style"]), np.float32)
                         for n in names])
-    gains, reach = strength_gains(models, centres, np.asarray(origin, np.float32), visemes)
+    gains, reach = strength_gains(models, centres, origin, visemes)
     pushed = origin[None] + gains[:, None] * (centres - origin[None])
     points = style_to_2d(models, pushed.astype(np.float32))
     out = {}
@@ -160,6 +162,6 @@ def apply_strength(models: dict[str, nn.Module], presets: dict[str, dict], origi
         out[n] = {**presets[n], "z_style": [float(v) for v in pushed[i]],
                   "point_2d": [float(v) for v in points[i]],
                   "centre": [float(v) for v in centres[i]], "gain": round(float(gains[i]), 3),
-                  "description": f"{desc} (pushed x{gains[i]:g} from neutral: the net showed "
-                                 f"{reach[i]:.2f} of the centre)"}
+                  "description": f"{desc} (pushed x{gains[i]:g} from {origin_name}: the net "
+                                 f"showed {reach[i]:.2f} of the centre)"}
     return out
