@@ -16,8 +16,10 @@ script) at intensities 0.5, 1 and 1.5, on the runtime's path (``Animator.whole``
 motion bank's latents, as a session speaks; one motion draw per sequence); both classifiers
 name the result's style, and a hit is the preset's evaluator name (``happy_2`` counts as
 happy). Beside them: the statistics classifier on the animation net alone (the priors' mean
-motion, ``animate``: what ``animation_eval``'s transfer measures), and each classifier's own
-accuracy on truth windows of held-out takes (can the style be read at all?).
+motion, ``animate``: what ``animation_eval``'s transfer measures), the statistics figure over
+``--draws`` motion draws (mean and range: one draw of 36 sequences moves it by several points),
+and each classifier's own accuracy on truth windows of held-out takes (can the style be read
+at all?).
 
 ``--strength shipped cycle`` also evaluates the presets pushed from neutral by their
 cycle-consistent gains (``style_presets.strength_gains``: the least push at which the style
@@ -70,8 +72,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--strength", nargs="+", choices=("shipped", "cycle"), default=["shipped"],
                    help="the presets to evaluate: as shipped, and/or pushed from neutral by "
                         "their cycle-consistent gains (style_presets.strength_gains)")
+    p.add_argument("--draws", type=int, default=5,
+                   help="motion-bank draws for the statistics figure's spread (the pixels and "
+                        "the main row use the first)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
+    if args.draws < 1:
+        p.error("--draws must be >= 1")
     from sklearn.decomposition import PCA
 
     from avatar_runtime.bundle.manifest import Manifest
@@ -130,28 +137,31 @@ def main(argv: list[str] | None = None) -> int:
                                                            for n, v in gains.items()))
     variants = {k: v for k, v in variants.items() if k in args.strength}
 
-    def generate(engine: Engine, chosen: dict[str, np.ndarray]) -> tuple[dict, dict]:
+    def generate(engine: Engine, chosen: dict[str, np.ndarray]) -> tuple[dict, dict, list]:
+        """(net alone, runtime path, the runtime path with the other motion draws)."""
         styles_at = {(name, i): (1 - i) * neutral + i * z
                      for name, z in chosen.items() for i in INTENSITIES}
-        rng = np.random.default_rng(args.seed)
         net = {k: [animate(models, v, z) for v in sentences] for k, z in styles_at.items()}
-        run = {k: [engine.animator.whole(v, z, engine.motion.latents(z, len(v), rng))
-                   for v in sentences] for k, z in styles_at.items()}
-        return net, run
+        runs = []
+        for draw in range(args.draws):
+            rng = np.random.default_rng(args.seed + draw)
+            runs.append({k: [engine.animator.whole(v, z, engine.motion.latents(z, len(v), rng))
+                             for v in sentences] for k, z in styles_at.items()})
+        return net, runs[0], runs[1:]
 
     with Engine(args.bundle) as engine:
         if engine.motion is None:
             raise SystemExit(f"{args.bundle} has no motion bank: the runtime path needs one")
         made = {k: generate(engine, v) for k, v in variants.items()}
-        print(f"performed {len(xs)} truth takes and "
-              f"{len(made) * 2 * len(presets) * len(INTENSITIES) * len(sentences)} sequences "
+        n_seq = len(made) * (1 + args.draws) * len(presets) * len(INTENSITIES) * len(sentences)
+        print(f"performed {len(xs)} truth takes and {n_seq} sequences "
               f"({time.perf_counter() - t0:.0f} s)")
         t1 = time.perf_counter()
         frames = [pixel_frames(np.concatenate([engine.render(x[j:j + 50:2])
                                                for j in range(0, len(x), 50)])) for x in xs]
         n_truth = sum(len(f) for f in frames)
         made_px = {var: {k: [pixel_frames(engine.render(x[::2])) for x in seqs]
-                         for k, seqs in run.items()} for var, (_, run) in made.items()}
+                         for k, seqs in run.items()} for var, (_, run, _) in made.items()}
         n_made = sum(len(f) for m in made_px.values() for seqs in m.values() for f in seqs)
         render_s = time.perf_counter() - t1
     print(f"rendered {n_truth} truth and {n_made} generated frames at "
@@ -174,8 +184,14 @@ def main(argv: list[str] | None = None) -> int:
     fitted = {k: linear_classifier().fit(v, labels) for k, v in classifiers.items()}
     result["classifier_cv_accuracy"] = {k: probe_accuracy(v, labels, groups, folds=min(6, len(xs)))
                                         for k, v in classifiers.items()}
+    def accuracy(clf: str, of: Callable, i: float) -> tuple[float, dict[str, list[str]]]:
+        named = {name: [STYLES[c] for c in fitted[clf].predict(np.stack(of((name, i))))]
+                 for name in presets}
+        return float(np.mean([s == preset_style(n) for n, got in named.items()
+                              for s in got])), named
+
     rows = []
-    for var, (net, run) in made.items():
+    for var, (net, run, more) in made.items():
         for kind, clf, of in (
                 ("statistics", "statistics", statistics_of(run)),
                 ("statistics_net_alone", "statistics", statistics_of(net)),
@@ -183,12 +199,15 @@ def main(argv: list[str] | None = None) -> int:
                                                          for f in made_px[var][k]])):
             out = {}
             for i in INTENSITIES:
-                named = {name: [STYLES[c] for c in fitted[clf].predict(np.stack(of((name, i))))]
-                         for name in presets}
-                hits = [s == preset_style(n) for n, got in named.items() for s in got]
-                out[f"i={i:g}"] = {"accuracy": float(np.mean(hits)), "predicted": named}
+                acc, named = accuracy(clf, of, i)
+                out[f"i={i:g}"] = {"accuracy": acc, "predicted": named}
             result[f"{var}/{kind}"] = out
             rows.append((var, kind, clf))
+        # the statistics over every motion draw: how much the figure owes to one draw
+        result[f"{var}/statistics_draws"] = {
+            f"i={i:g}": [result[f"{var}/statistics"][f"i={i:g}"]["accuracy"]]
+            + [accuracy("statistics", statistics_of(r), i)[0] for r in more]
+            for i in INTENSITIES}
 
     print(f"\ntruth: {len(xs)} takes of {args.seconds:g} s (seed {args.seed}), {len(spans)} "
           f"windows; {len(presets)} presets x {len(sentences)} sentences")
@@ -199,6 +218,11 @@ def main(argv: list[str] | None = None) -> int:
         r = result[f"{var}/{kind}"]
         print(f"| {var} | {kind} | {result['classifier_cv_accuracy'][clf]:.1%} | "
               + " | ".join(f"{r[f'i={i:g}']['accuracy']:.1%}" for i in INTENSITIES) + " |")
+    for var in made:
+        draws = result[f"{var}/statistics_draws"]
+        cells = [f"{np.mean(d):.1%} ({min(d):.1%}-{max(d):.1%})" for d in draws.values()]
+        print(f"| {var} | statistics, mean of {args.draws} motion draws | | "
+              + " | ".join(cells) + " |")
     for var, kind, _ in rows:
         if kind != "statistics_net_alone":
             print(f"\n{var}, {kind}, i = 1:")
