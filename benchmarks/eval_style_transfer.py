@@ -22,9 +22,11 @@ and each classifier's own accuracy on truth windows of held-out takes (can the s
 at all?).
 
 ``--strength shipped cycle`` also evaluates the presets pushed from neutral by their
-cycle-consistent gains (``style_presets.strength_gains``: the least push at which the style
+cycle-consistent gains (``style_presets.apply_strength``: the least push at which the style
 encoder reads the net's output back as the preset; found without labels), beside the presets
-as shipped, in the same run.
+as shipped, in the same run. The bundle keeps no centres, so on a bundle whose presets are
+already pushed (the default since 2026-12-22) ``cycle`` pushes them again: the read-back is
+not a fixed point (the default's shipped presets would get gains 1 to 2 once more).
 
     .venv/bin/python benchmarks/eval_style_transfer.py [--takes 4] [--strength shipped cycle]
         [--json runs/transfer.json]
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=24)
     p.add_argument("--strength", nargs="+", choices=("shipped", "cycle"), default=["shipped"],
                    help="the presets to evaluate: as shipped, and/or pushed from neutral by "
-                        "their cycle-consistent gains (style_presets.strength_gains)")
+                        "their cycle-consistent gains (style_presets.apply_strength)")
     p.add_argument("--draws", type=int, default=5,
                    help="motion-bank draws for the statistics figure's spread (the pixels and "
                         "the main row use the first)")
@@ -126,13 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     gains = {}
     if "cycle" in args.strength:
         from training.face_params import load_params
-        from training.style_presets import script_visemes, strength_gains
+        from training.style_presets import apply_strength, script_visemes
 
-        names = list(presets)
-        g, _ = strength_gains(models, np.stack([presets[n] for n in names]), neutral,
-                              script_visemes(load_params(args.artifacts / "face" / "params.npz")))
-        gains = {n: float(v) for n, v in zip(names, g, strict=True)}
-        variants["cycle"] = {n: neutral + gains[n] * (presets[n] - neutral) for n in names}
+        pushed = apply_strength(models, {n: {"z_style": z} for n, z in presets.items()},
+                                script_visemes(load_params(args.artifacts / "face" / "params.npz")))
+        gains = {n: p["gain"] for n, p in pushed.items()}
+        variants["cycle"] = {n: np.asarray(p["z_style"], np.float32) for n, p in pushed.items()}
         print("cycle-consistent preset gains: " + ", ".join(f"{n} {v:g}"
                                                            for n, v in gains.items()))
     variants = {k: v for k, v in variants.items() if k in args.strength}

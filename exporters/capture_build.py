@@ -229,9 +229,7 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
                                                  f"training windows ({how}; unnamed: no style "
                                                  "labels)"}
                for i in range(k)}  # fmt: skip
-    origin = np.zeros(found.z_style.shape[1], np.float32)  # no neutral: the runtime's zeros
-    presets = apply_strength(shipped, presets, origin, script_visemes(params),
-                             origin_name="the zero style")
+    presets = apply_strength(shipped, presets, script_visemes(params))
     out = work / "animation"
     out.mkdir(parents=True, exist_ok=True)
     weights = {f"{n}.{key}": v for n, m in models.items() for key, v in m.state_dict().items()}

@@ -116,9 +116,7 @@ def write_animation_artifacts(run: str | Path, ablation: str | Path, data: str |
                       "description": f"k-means cluster {i} of {sizes[i]} training windows "
                                      f"(4 s); named {name} after its capture windows"}
                for i, name in enumerate(names)}
-    origin = (np.array(presets["neutral"]["z_style"], np.float32) if "neutral" in presets
-              else np.zeros(found.z_style.shape[1], np.float32))  # the runtime's intensity 0
-    presets = apply_strength(shipped, presets, origin, script_visemes(trained_on))
+    presets = apply_strength(shipped, presets, script_visemes(trained_on))
     vectors = {n: np.array(p["z_style"], np.float32) for n, p in presets.items()}
     no_style = ablation_models["animation_net"]
     no_style = half_rounded(no_style) if half else no_style  # evaluated as it is stored

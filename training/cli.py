@@ -318,8 +318,6 @@ def _animation_artifacts(args: argparse.Namespace) -> int:
 def _strengthen_presets(args: argparse.Namespace) -> int:
     import json
 
-    import numpy as np
-
     from training.animation_infer import load_animation_models
     from training.face_params import load_params
     from training.style_presets import apply_strength, script_visemes
@@ -329,14 +327,9 @@ def _strengthen_presets(args: argparse.Namespace) -> int:
         presets = json.loads(path.read_text())
         models, _ = load_animation_models(args.animation)
         visemes = script_visemes(load_params(Path(args.face) / "params.npz"))
-        first = next(iter(presets.values()))
-        origin = (np.array(presets["neutral"].get("centre", presets["neutral"]["z_style"]),
-                           np.float32) if "neutral" in presets
-                  else np.zeros(len(first["z_style"]), np.float32))  # the runtime's intensity 0
-    except (ValueError, OSError, KeyError, StopIteration) as exc:
+        out = apply_strength(models, presets, visemes)
+    except (ValueError, OSError, KeyError) as exc:
         raise AvatarError(f"{path}: {exc}") from exc
-    out = apply_strength(models, presets, origin, visemes,
-                         "neutral" if "neutral" in presets else "the zero style")
     path.write_text(json.dumps(out, indent=2) + "\n")
     for name, p in out.items():
         print(f"{name}: x{p['gain']:g}  {p['description']}")

@@ -142,17 +142,20 @@ def script_visemes(params: FaceParams, n: int = 8) -> list[np.ndarray]:
     return [params.visemes[spans[i][0]][spans[i][1]:spans[i][2]] for i in picks]
 
 
-def apply_strength(models: dict[str, nn.Module], presets: dict[str, dict], origin: np.ndarray,
-                   visemes: list[np.ndarray], origin_name: str = "neutral") -> dict[str, dict]:
+def apply_strength(models: dict[str, nn.Module], presets: dict[str, dict],
+                   visemes: list[np.ndarray]) -> dict[str, dict]:
     """``presets`` (``presets.json`` entries) pushed from ``origin`` by their
     ``strength_gains``: each entry's ``z_style`` becomes ``origin + gain (centre - origin)`` and
     its ``point_2d`` that vector's point; ``centre`` keeps the cluster centre and ``gain`` the
-    push; ``origin_name`` says in the description what the origin is. Gains are always found
-    from the centre, so applying it twice changes nothing."""
-    origin = np.asarray(origin, np.float32)
+    push. The origin is the runtime's intensity 0 (``Engine.neutral_z``): the preset named
+    ``neutral``, else the zero style. Gains are always found from the centres, so applying it
+    twice changes nothing."""
     names = list(presets)
     centres = np.stack([np.asarray(presets[n].get("centre", presets[n]["z_style"]), np.float32)
                         for n in names])
+    origin_name = "neutral" if "neutral" in presets else "the zero style"
+    origin = (centres[names.index("neutral")] if "neutral" in presets
+              else np.zeros(centres.shape[1], np.float32))
     gains, reach = strength_gains(models, centres, origin, visemes)
     pushed = origin[None] + gains[:, None] * (centres - origin[None])
     points = style_to_2d(models, pushed.astype(np.float32))

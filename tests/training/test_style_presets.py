@@ -55,16 +55,15 @@ def test_script_visemes_are_windows_of_the_training_takes():
 def test_applying_the_strength_twice_changes_nothing(monkeypatch):
     import training.style_presets as sp
 
-    origin = np.zeros(128, np.float32)
     monkeypatch.setattr(sp, "animate", lambda models, v, z: np.asarray(z)[None])
     monkeypatch.setattr(sp, "style_of", lambda models, xs: np.stack([0.8 * x[0] for x in xs]))
     monkeypatch.setattr(sp, "style_to_2d", lambda models, z: z[:, :2] * 10)
     centre = np.linspace(-1, 1, 128).tolist()
     presets = {"a": {"z_style": centre, "point_2d": [0.0, 0.0], "description": "cluster 1"}}
-    once = sp.apply_strength({}, presets, origin, [np.zeros(10, np.int64)])
+    once = sp.apply_strength({}, presets, [np.zeros(10, np.int64)])
     assert once["a"]["gain"] == 1.3
     np.testing.assert_allclose(once["a"]["centre"], centre, rtol=1e-6)
     np.testing.assert_allclose(once["a"]["z_style"], 1.3 * np.array(centre), rtol=1e-6)
     np.testing.assert_allclose(once["a"]["point_2d"], 13 * np.array(centre[:2]), rtol=1e-6)
-    assert once["a"]["description"].startswith("cluster 1 (pushed x1.3")
-    assert sp.apply_strength({}, once, origin, [np.zeros(10, np.int64)]) == once
+    assert once["a"]["description"].startswith("cluster 1 (pushed x1.3 from the zero style")
+    assert sp.apply_strength({}, once, [np.zeros(10, np.int64)]) == once
