@@ -7,7 +7,10 @@ imports nothing of this repository, and the capture stage reads only the file it
 
 ``FRAMES.npy`` is (N, H, W, 3) uint8 RGB. Each frame is a still (``static_image_mode``: no
 tracking between frames, so one frame's miss does not carry over), refined (478 points with
-the irises). Exit status 0 with the JSON written, 2 on bad input (a message on stderr).
+the irises). A found face's ``score`` is MediaPipe face detection's confidence (the
+short-range BlazeFace model the mesh itself starts from), run on the same frame with a low
+threshold so that every face the mesh finds gets one (0 where that detector alone misses it).
+Exit status 0 with the JSON written, 2 on bad input (a message on stderr).
 """
 
 from __future__ import annotations
@@ -26,21 +29,25 @@ N_POINTS = 478
 
 
 def detect(frames: np.ndarray, min_confidence: float = 0.5) -> list[dict | None]:
-    from mediapipe.python.solutions import face_mesh
+    from mediapipe.python.solutions import face_detection, face_mesh
 
     out: list[dict | None] = []
     h, w = frames.shape[1:3]
-    with face_mesh.FaceMesh(static_image_mode=True, refine_landmarks=True, max_num_faces=1,
-                            min_detection_confidence=min_confidence) as mesh:
+    with (face_mesh.FaceMesh(static_image_mode=True, refine_landmarks=True, max_num_faces=1,
+                             min_detection_confidence=min_confidence) as mesh,
+          face_detection.FaceDetection(model_selection=0, min_detection_confidence=0.05) as fd):
         for frame in frames:
-            result = mesh.process(np.ascontiguousarray(frame))
+            frame = np.ascontiguousarray(frame)
+            result = mesh.process(frame)
             if not result.multi_face_landmarks:
                 out.append(None)
                 continue
             lm = result.multi_face_landmarks[0].landmark
             # normalised [0, 1] image coordinates of pixel edges -> pixels, centres at integers
             pts = [[round(p.x * w - 0.5, 3), round(p.y * h - 0.5, 3)] for p in lm]
-            out.append({"points": pts, "score": 1.0})
+            found = fd.process(frame).detections or []
+            score = max((d.score[0] for d in found), default=0.0)
+            out.append({"points": pts, "score": round(float(score), 4)})
     return out
 
 
