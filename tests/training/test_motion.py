@@ -161,7 +161,7 @@ def test_each_style_moves_its_statistics(styled: dict[str, Performance], head) -
     assert _mean(s, head, "lip_pucker", ~speech(s)) > _mean(n, head, "lip_pucker", ~speech(n))
     jaw = {k: _mean(p, head, "jaw_open", speech(p)) for k, p in styled.items()}
     assert jaw["angry"] > jaw["neutral"] > jaw["sad"]
-    assert jaw["angry"] > 1.5 * jaw["sad"]
+    assert jaw["angry"] > 1.3 * jaw["sad"]
     # speaking rate
     rate = {k: speech_rate(p.phonemes) for k, p in styled.items()}
     assert rate["sad"] < rate["neutral"] < rate["angry"]

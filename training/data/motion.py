@@ -56,6 +56,7 @@ of primary-stressed vowels get a nod (rx down 1.5-3 degrees times ``nod``, then 
 
 **Ranges.** Weights are clipped to [0, 1], except ``blink_l/r`` in [-0.25, 1] (negative: lids
 wider than neutral) and ``lower_lip_depress`` in [-0.6, 1] (negative: lower lip raised, for FF).
+Then ``articulation.seal_closures`` raises the jaw at /p b m/ until the lips meet.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ from avatar_runtime.text.frames import sample_frames
 from avatar_runtime.text.frontend import TextFrontend
 from avatar_runtime.text.timings import TimedPhoneme, phonemes_to_visemes
 from avatar_runtime.text.visemes import SIL, VISEMES, arpabet_to_viseme
+from training.data.articulation import midline_gap, seal_closures
 from training.data.script import write_script
 from training.data.styles import StyleTimeline, style_modulation, style_timeline
 
@@ -393,7 +395,7 @@ def perform_take(
 
     lo = np.array([WEIGHT_RANGES.get(n, (0.0, 1.0))[0] for n in names])  # (E,)
     hi = np.array([WEIGHT_RANGES.get(n, (0.0, 1.0))[1] for n in names])  # (E,)
-    w = np.clip(w, lo, hi).astype(np.float32)
+    w = seal_closures(np.clip(w, lo, hi), names, midline_gap(head)).astype(np.float32)
     pose = _head(r_head, mod, speaking, stressed, fix_yaw, fps).astype(np.float32)
     return Performance(
         fps=fps, sentences=script.sentences, phonemes=script.phonemes, visemes=visemes,

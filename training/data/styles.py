@@ -17,22 +17,22 @@ docstring says how each one enters the motion.
 =================  =======  =====  =====  =====  =============================================
 channel            neutral  happy  angry  sad    meaning
 =================  =======  =====  =====  =====  =============================================
-``articulation``   1.0      1.1    1.3    0.7    scale of every mouth target (jaw and lips)
-``jaw``            1.0      1.05   1.2    0.75   extra scale of ``jaw_open``
-``smile``          0.0      0.6    0.0    0.0    added to ``smile_l/r`` (+ a Duchenne squint)
-``frown``          0.0      0.0    0.4    0.25   added to ``frown_l/r``
-``spread``         0.0      0.25   0.2    0.0    added to ``lip_stretch_l/r``
+``articulation``   1.0      1.0    1.12   0.85   scale of every mouth target (jaw and lips)
+``jaw``            1.0      1.0    1.08   0.9    extra scale of ``jaw_open``
+``smile``          0.0      0.9    0.0    0.0    added to ``smile_l/r`` (+ a Duchenne squint)
+``frown``          0.0      0.0    0.7    0.45   added to ``frown_l/r``
+``spread``         0.0      0.3    0.2    0.0    added to ``lip_stretch_l/r``
 ``round``          0.0      0.0    0.0    0.15   added to ``lip_pucker`` / ``lip_funnel`` (pout)
-``sneer``          0.0      0.0    0.3    0.0    added to ``nose_sneer``
-``rate``           1.0      1.1    1.15   0.8    speaking-rate factor (phonemes and pauses)
+``sneer``          0.0      0.0    0.4    0.0    added to ``nose_sneer``
+``rate``           1.0      1.15   1.2    0.75   speaking-rate factor (phonemes and pauses)
 ``blink_rate_hz``  0.33     0.4    0.2    0.17   mean blinks per second
 ``eyelid``         0.0      0.0    0.3    -0.4   + wide open, - drooping upper lids
-``brow``           0.0      0.3    -0.6   -0.2   + ``brow_raise``, - ``brow_lower``
-``brow_inner``     0.0      0.0    0.0    0.4    grief brows: raise and knit together
+``brow``           0.0      0.3    -0.9   -0.2   + ``brow_raise``, - ``brow_lower``
+``brow_inner``     0.0      0.0    0.0    0.7    grief brows: raise and knit together
 ``brow_emph``      0.1      0.35   -0.2   0.05   brow flick on stressed syllables (- lowers)
 ``gaze_jitter``    1.0      1.2    0.6    0.7    saccade rate and amplitude factor
 ``gaze_pitch``     0.0      0.02   0.0    -0.12  mean eye pitch in radians (- looks down)
-``head_amp``       1.0      1.2    1.5    0.5    head rotation/translation amplitude factor
+``head_amp``       1.0      1.4    1.7    0.4    head rotation/translation amplitude factor
 ``head_freq``      1.0      1.1    1.4    0.7    head motion frequency factor
 ``head_pitch``     0.0      -0.03  0.04   0.07   mean head pitch rx in radians (+ chin down)
 ``nod``            1.0      1.2    1.5    0.5    nod amplitude factor on stressed syllables
@@ -65,19 +65,19 @@ MODULATION_CHANNELS: tuple[str, ...] = tuple(NEUTRAL_VALUES)
 STYLE_VALUES: dict[str, dict[str, float]] = {
     "neutral": {},
     "happy": {
-        "articulation": 1.1, "jaw": 1.05, "smile": 0.6, "spread": 0.25, "rate": 1.1,
+        "articulation": 1.0, "jaw": 1.0, "smile": 0.9, "spread": 0.3, "rate": 1.15,
         "blink_rate_hz": 0.4, "brow": 0.3, "brow_emph": 0.35, "gaze_jitter": 1.2,
-        "gaze_pitch": 0.02, "head_amp": 1.2, "head_freq": 1.1, "head_pitch": -0.03, "nod": 1.2,
+        "gaze_pitch": 0.02, "head_amp": 1.4, "head_freq": 1.1, "head_pitch": -0.03, "nod": 1.2,
     },
     "angry": {
-        "articulation": 1.3, "jaw": 1.2, "frown": 0.4, "spread": 0.2, "sneer": 0.3, "rate": 1.15,
-        "blink_rate_hz": 0.2, "eyelid": 0.3, "brow": -0.6, "brow_emph": -0.2, "gaze_jitter": 0.6,
-        "head_amp": 1.5, "head_freq": 1.4, "head_pitch": 0.04, "nod": 1.5,
+        "articulation": 1.12, "jaw": 1.08, "frown": 0.7, "spread": 0.2, "sneer": 0.4, "rate": 1.2,
+        "blink_rate_hz": 0.2, "eyelid": 0.3, "brow": -0.9, "brow_emph": -0.2, "gaze_jitter": 0.6,
+        "head_amp": 1.7, "head_freq": 1.4, "head_pitch": 0.04, "nod": 1.5,
     },
     "sad": {
-        "articulation": 0.7, "jaw": 0.75, "frown": 0.25, "round": 0.15, "rate": 0.8,
-        "blink_rate_hz": 0.17, "eyelid": -0.4, "brow": -0.2, "brow_inner": 0.4,
-        "brow_emph": 0.05, "gaze_jitter": 0.7, "gaze_pitch": -0.12, "head_amp": 0.5,
+        "articulation": 0.85, "jaw": 0.9, "frown": 0.45, "round": 0.15, "rate": 0.75,
+        "blink_rate_hz": 0.17, "eyelid": -0.4, "brow": -0.2, "brow_inner": 0.7,
+        "brow_emph": 0.05, "gaze_jitter": 0.7, "gaze_pitch": -0.12, "head_amp": 0.4,
         "head_freq": 0.7, "head_pitch": 0.07, "nod": 0.5,
     },
 }  # fmt: skip
