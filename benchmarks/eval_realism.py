@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     for src, r in results.items():
         if "aperture" in r:
             print(f"| {src} (photo) | 1 | {r['detection']:.0%} | {r['score_mean']:.3f} | "
-                  f"{r["aperture"]:.3f} (as photographed) | - |")
+                  f"{r['aperture']:.3f} (as photographed) | - |")
             continue
         print(f"| {src} | {r['frames']} | {r['detection']:.1%} | {r['score_mean']:.3f} (p5 "
               f"{r['score_p05']:.3f}) | {r['aperture_p95']:.3f} | {r['closure_median']:.3f} / "
