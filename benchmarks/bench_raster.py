@@ -4,7 +4,10 @@ Prints the machine, the GL renderer and, per size, the median and p95 of three v
 in the same run: the static atlas only (the baseline), with per-frame dynamic mouth and eye
 textures (what serving does), and a batch of 4 frames per call (per-frame cost).
 
-    .venv/bin/python benchmarks/bench_raster.py [--frames 200] [--warmup 20]
+    .venv/bin/python benchmarks/bench_raster.py [--frames 200] [--warmup 20] [--bundle DIR]
+
+``--bundle DIR`` measures that bundle's head and atlas as well, in the same run (e.g. the shipped
+``avatars/default``, built before the actor had shoulders, against today's ``build_head``).
 
 Timings vary about +-20 % run to run; run it on a quiet machine (nothing else busy on the cores).
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 from machine import machine_line  # benchmarks/machine.py (scripts run from their folder)
@@ -31,13 +35,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--bundle", type=Path, help="also measure this bundle's head")
     args = parser.parse_args()
 
-    head, atlas, _ = build_head()
-    rng = np.random.default_rng(0)
     print(machine_line())
-    print(f"head: {head.n_vertices} vertices, {head.n_faces} triangles, atlas {atlas.shape[1]}x"
-          f"{atlas.shape[0]}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'default')}")
+    heads = [("build_head", *build_head()[:2])]
+    if args.bundle is not None:
+        from avatar_runtime.render.head import HeadModel, load_atlas
+
+        heads.append((str(args.bundle), HeadModel.load_npz(args.bundle / "head" / "mesh.npz"),
+                      load_atlas(args.bundle / "textures" / "atlas.png")))
+    for label, head, atlas in heads:
+        print(f"\nhead {label}: {head.n_vertices} vertices, {head.n_faces} triangles, atlas "
+              f"{atlas.shape[1]}x{atlas.shape[0]}, "
+              f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'default')}")
+        _measure(head, atlas, args)
+
+
+def _measure(head, atlas, args) -> None:
+    rng = np.random.default_rng(0)
     for size in (256, 512):
         with RasterThread(head, atlas, default_camera(size), (size, size)) as gl:
             if size == 256:

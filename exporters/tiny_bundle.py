@@ -30,8 +30,9 @@ TINY_FRAMES = 800
 """Frames of random face parameters per take (two takes): enough for bank and style windows."""
 
 
-FIT_STEPS = 150
-"""Adam steps that teach the tiny renderer to pass the raster through (about 5 s)."""
+FIT_STEPS = 300
+"""Adam steps that teach the tiny renderer to pass the raster through (about 9 s; the shirt
+fills the bottom corners, and 150 steps left 44/255 of matte at the top ones)."""
 
 
 def fit_passthrough(renderer, raster: np.ndarray, steps: int = FIT_STEPS) -> float:

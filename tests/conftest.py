@@ -41,7 +41,7 @@ def synth_tiny(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def tiny_bundle(tmp_path_factory):
-    """The tiny test bundle (``exporters/tiny_bundle.py``; 128 px, 4 MB, about 15 s to build),
+    """The tiny test bundle (``exporters/tiny_bundle.py``; 128 px, 4 MB, about 20 s to build),
     once per session: untrained tiny-preset models through the real exporter, for tests of
     mechanics. Tests must not modify it."""
     from exporters.tiny_bundle import build_tiny_bundle

@@ -14,6 +14,10 @@ Conventions (also in ``docs/head.md``):
 * Blendshapes are differential: ``vertices(b) = neutral + sum_k b[k] * blendshapes[k]``. They
   are the first 6 right-singular vectors of the (uncentred) stack of expression deltas, scaled so
   that the weights of the full expression set have unit RMS; b = 0 is the neutral face.
+* ``follow`` says how much of the head pose each vertex takes: 1 on the head, 0 on a body that
+  stays put (shoulders), between on the neck. A posed vertex is
+  ``follow * (R p + t) + (1 - follow) * p`` (``posed``; the rasterizer does the same). A head
+  written without it follows fully.
 
 Files: ``save_npz``/``load_npz`` read and write plain arrays only (``allow_pickle=False``), so
 loading a bundle's head never unpickles.
@@ -61,6 +65,8 @@ class HeadModel:
         mouth_rect: UV rectangle of the mouth region (lips, teeth, tongue, cavity).
         eyes_rect: UV rectangle of the eye region (both eyes, lids, brows).
         atlas_size: (width, height) of the texture atlas in pixels the rects are snapped to.
+        follow: (V,) float32 in [0, 1], the share of the head pose each vertex takes (module
+            docstring); None means 1 everywhere.
     """
 
     vertices: np.ndarray
@@ -77,9 +83,12 @@ class HeadModel:
     mouth_rect: UVRect
     eyes_rect: UVRect
     atlas_size: tuple[int, int]
+    follow: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = self.vertices.shape[0]
+        if self.follow is None:
+            object.__setattr__(self, "follow", np.ones(v, np.float32))
         e = len(self.expression_names)
         expected = {
             "vertices": (v, 3),
@@ -90,6 +99,7 @@ class HeadModel:
             "part": (v,),
             "expressions": (e, v, 3),
             "expr_to_b": (e, N_BLENDSHAPES),
+            "follow": (v,),
         }
         for name, shape in expected.items():
             got = getattr(self, name).shape
@@ -103,6 +113,8 @@ class HeadModel:
             raise HeadModelError("head array 'faces' indexes a vertex that does not exist")
         if int(self.part.max(initial=0)) >= len(self.part_names):
             raise HeadModelError("head array 'part' names a part that is not in 'part_names'")
+        if not np.all((self.follow >= 0.0) & (self.follow <= 1.0)):
+            raise HeadModelError("head array 'follow' has values outside [0, 1]")
 
     @property
     def n_vertices(self) -> int:
@@ -127,6 +139,22 @@ class HeadModel:
         """
         b = np.asarray(b, dtype=np.float32).reshape(N_BLENDSHAPES)
         return self.vertices + np.tensordot(b, self.blendshapes, axes=1)
+
+    def posed(self, points: np.ndarray, pose: np.ndarray,
+              normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """World positions (V, 3) of this head's vertices at ``points`` (V, 3) under the 6-D
+        ``pose``, each taking its ``follow`` share of it; with ``normals`` (V, 3), theirs too
+        (blended the same way, not renormalised)."""
+        from avatar_runtime.render.camera import rotation_matrix
+
+        pose = np.asarray(pose, np.float64).reshape(6)
+        rot, f = rotation_matrix(pose[:3]), self.follow.astype(np.float64)[:, None]
+        p = np.asarray(points, np.float64)
+        world = p + f * (p @ rot.T + pose[3:] - p)
+        if normals is None:
+            return world, None
+        n = np.asarray(normals, np.float64)
+        return world, n + f * (n @ rot.T - n)
 
     def expression_to_b(self, w: np.ndarray) -> np.ndarray:
         """Project full expression weights ``w`` (..., E) onto blendshape weights (..., 6)."""
@@ -163,12 +191,14 @@ class HeadModel:
         fmt = int(arrays.pop("format", -1))
         if fmt != HEAD_FORMAT:
             raise HeadModelError(f"{name} has head format {fmt}, expected {HEAD_FORMAT}", path)
-        missing = [f.name for f in fields(cls) if f.name not in arrays]
+        missing = [f.name for f in fields(cls) if f.name not in arrays and f.name != "follow"]
         if missing:
             raise HeadModelError(f"{name} lacks the arrays {', '.join(missing)}", path)
         kwargs: dict[str, object] = {}
         float_arrays = ("vertices", "normals", "uvs", "blendshapes", "blendshape_normals")
         for f in fields(cls):
+            if f.name not in arrays:
+                continue  # "follow": a head written before bodies follows fully
             a = arrays[f.name]
             if f.name in ("mouth_rect", "eyes_rect"):
                 kwargs[f.name] = UVRect(
@@ -182,7 +212,7 @@ class HeadModel:
                 kwargs[f.name] = a.astype(np.uint32)
             elif f.name == "part":
                 kwargs[f.name] = a.astype(np.uint8)
-            elif f.name in float_arrays or f.name in ("expressions", "expr_to_b"):
+            elif f.name in float_arrays or f.name in ("expressions", "expr_to_b", "follow"):
                 kwargs[f.name] = np.ascontiguousarray(a, dtype=np.float32)
         try:
             return cls(**kwargs)  # type: ignore[arg-type]

@@ -49,6 +49,7 @@ uniform float u_b[6];
 in vec3 in_pos;
 in vec3 in_normal;
 in vec2 in_uv;
+in float in_follow;  // the share of the head pose this vertex takes (HeadModel.follow)
 in vec3 in_bs0; in vec3 in_bs1; in vec3 in_bs2; in vec3 in_bs3; in vec3 in_bs4; in vec3 in_bs5;
 in vec3 in_bn0; in vec3 in_bn1; in vec3 in_bn2; in vec3 in_bn3; in vec3 in_bn4; in vec3 in_bn5;
 out vec3 v_normal;
@@ -59,9 +60,10 @@ void main() {
                     + u_b[3] * in_bs3 + u_b[4] * in_bs4 + u_b[5] * in_bs5;
     vec3 n = in_normal + u_b[0] * in_bn0 + u_b[1] * in_bn1 + u_b[2] * in_bn2
                        + u_b[3] * in_bn3 + u_b[4] * in_bn4 + u_b[5] * in_bn5;
-    vec4 view = u_view * u_model * vec4(p, 1.0);
+    vec4 world = mix(vec4(p, 1.0), u_model * vec4(p, 1.0), in_follow);
+    vec4 view = u_view * world;
     v_view_pos = view.xyz;
-    v_normal = mat3(u_view) * mat3(u_model) * n;
+    v_normal = mat3(u_view) * mix(n, mat3(u_model) * n, in_follow);
     v_uv = in_uv;
     gl_Position = u_proj * view;
 }
@@ -205,14 +207,14 @@ class Rasterizer:
     def _setup(self) -> None:
         ctx, head = self.ctx, self.head
         self.prog = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
-        cols = [head.vertices, head.normals, head.uvs]
+        cols = [head.vertices, head.normals, head.uvs, head.follow[:, None]]
         cols += [head.blendshapes[k] for k in range(N_BLENDSHAPES)]
         cols += [head.blendshape_normals[k] for k in range(N_BLENDSHAPES)]
         data = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
-        names = ["in_pos", "in_normal", "in_uv"]
+        names = ["in_pos", "in_normal", "in_uv", "in_follow"]
         names += [f"in_bs{k}" for k in range(N_BLENDSHAPES)]
         names += [f"in_bn{k}" for k in range(N_BLENDSHAPES)]
-        fmt = "3f 3f 2f " + " ".join(["3f"] * 2 * N_BLENDSHAPES)
+        fmt = "3f 3f 2f 1f " + " ".join(["3f"] * 2 * N_BLENDSHAPES)
         self._vbo = ctx.buffer(data.tobytes())
         self._ibo = ctx.buffer(np.ascontiguousarray(head.faces, dtype=np.uint32).tobytes())
         self.vao = ctx.vertex_array(

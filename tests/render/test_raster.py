@@ -50,8 +50,11 @@ def test_mask_is_binary_and_plausible(gl: RasterThread) -> None:
     alpha = out.rgba[0, ..., 3]
     assert set(np.unique(alpha)) <= {0, 255}
     np.testing.assert_array_equal(out.mask[0], alpha > 0)
-    assert 0.15 < out.mask.mean() < 0.6
-    assert not out.mask[0, 0].any() and not out.mask[0, :, 0].any()  # background at the edges
+    assert 0.15 < out.mask.mean() < 0.7
+    m = out.mask[0]
+    upper = slice(0, int(0.6 * SIZE))  # above the shoulders
+    assert not m[0].any() and not m[upper, 0].any() and not m[upper, -1].any()
+    assert m[-1, SIZE // 4 : 3 * SIZE // 4].all()  # the shirt runs off the bottom of the frame
 
 
 def test_left_right_symmetry_at_zero_pose(gl: RasterThread) -> None:

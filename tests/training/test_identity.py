@@ -1,4 +1,4 @@
-"""Actors: the default one is unchanged byte for byte, and a seed draws another face and look."""
+"""Actors: the default one keeps the shipped bundle's face; a seed draws another face and look."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from avatar_runtime.render.head import HeadModel
 from training.data.textures import TexturePainter
@@ -21,16 +20,26 @@ def actor1():
     return build_head(Identity.from_seed(DEV_ACTOR))
 
 
-def test_the_default_actor_is_the_shipped_bundles_head(head, atlas) -> None:
-    """Geometry and paint byte for byte; what comes out of the SVD (LAPACK picks its kernels
-    by the CPU, docs/dataset.md) to float32 rounding."""
+def test_the_default_actor_keeps_the_shipped_bundles_face(head) -> None:
+    """The shipped bundle was built before the actor had shoulders and its present hair
+    (issue 24; its rebuild is pending): the new head starts with the shipped one's vertices,
+    in order, with the same triangles and UVs, so the landmark correspondence holds; only the
+    scalp moved (the hair), and the blendshapes, and so the meaning of b that the committed
+    artifacts learned, agree to float rounding (the SVD's kernels vary by CPU,
+    docs/dataset.md)."""
     shipped = HeadModel.load_npz(DEFAULT_BUNDLE / "head" / "mesh.npz")
-    for name in ("vertices", "normals", "uvs", "faces", "part", "expressions"):
-        assert np.array_equal(getattr(head, name), getattr(shipped, name)), name
-    for name in ("blendshapes", "blendshape_normals", "expr_to_b"):
-        assert np.allclose(getattr(head, name), getattr(shipped, name), rtol=1e-5, atol=1e-6), name
-    png = np.asarray(Image.open(DEFAULT_BUNDLE / "textures" / "atlas.png").convert("RGBA"))
-    assert np.array_equal(atlas, png)
+    v, f = shipped.n_vertices, shipped.n_faces
+    assert head.n_vertices > v and np.array_equal(head.faces[:f], shipped.faces)
+    assert np.array_equal(head.uvs[:v], shipped.uvs)
+    moved = np.linalg.norm(head.vertices[:v] - shipped.vertices, axis=1) > 1e-7
+    names = np.asarray(head.part_names)[head.part[:v]]
+    assert set(names[moved]) <= {"cranium", "face"}
+    x, y, z = head.vertices[:v][moved].T
+    features = (np.abs(x) < 0.05) & (y > -0.12) & (y < 0.045) & (z > 0.03)
+    assert not features.any()  # brows, eyes, nose, mouth and chin are where they were
+    np.testing.assert_allclose(head.expr_to_b, shipped.expr_to_b, atol=1e-4)
+    np.testing.assert_allclose(head.blendshapes[:, :v], shipped.blendshapes, atol=1e-4)
+    assert np.all(head.blendshapes[:, v:] == 0)  # the shirt has no expressions
     assert DEFAULT_IDENTITY.is_default and Identity().is_default
 
 

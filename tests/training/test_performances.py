@@ -1,5 +1,6 @@
-"""Extra performances (``avatar perform``) are encoded exactly as the capture is: with the cpu
-dataset's seed, the first take comes out as the committed ``params.npz`` has it."""
+"""Extra performances (``avatar perform``) are encoded exactly as the capture is: with a
+dataset's seed, ``perform_params`` gives what ``face_params.encode_takes`` gives for that
+dataset's take."""
 
 from __future__ import annotations
 
@@ -7,18 +8,24 @@ from pathlib import Path
 
 import numpy as np
 
-from training.face_params import load_params
+from training.data.build import get_config
+from training.data.dataset import CaptureDataset
+from training.face_params import encode_takes, load_params
 from training.performances import perform_params, write_performances
+from training.train_face import load_face_model
 
 FACE = Path(__file__).resolve().parents[2] / "artifacts" / "face"
 
 
-def test_the_capture_seed_reproduces_the_committed_parameters() -> None:
-    params = load_params(FACE / "params.npz")
-    n = len(params.x["take1"])
-    x, vis = perform_params(FACE, (n,), 2026, progress=False)  # the cpu dataset's seed
-    np.testing.assert_array_equal(vis["perf1"], params.visemes["take1"])
-    np.testing.assert_allclose(x["perf1"], params.x["take1"], atol=4e-3)  # fp16 in the file
+def test_a_dataset_seed_reproduces_its_encoded_take(synth_tiny) -> None:
+    config = get_config("tiny")
+    models = {r: load_face_model(FACE, r)[0] for r in ("mouth", "eyes")}
+    encoded = encode_takes(CaptureDataset(synth_tiny), models)
+    n = len(encoded["take1"])
+    x, vis = perform_params(FACE, (n,), config.seed, progress=False)
+    truth = CaptureDataset(synth_tiny)
+    np.testing.assert_array_equal(vis["perf1"], next(iter(truth.takes())).visemes)
+    np.testing.assert_allclose(x["perf1"], encoded["take1"], atol=1e-4)
 
 
 def test_the_file_loads_as_training_takes(tmp_path) -> None:

@@ -128,9 +128,11 @@ def test_modulation_blends_across_segment_boundaries() -> None:
     intensity = np.ones(200, dtype=np.float32)
     mod = style_modulation(StyleTimeline(labels, intensity), fps=FPS, blend_s=0.5)
     smile, frown = mod["smile"], mod["frown"]
-    assert smile[80] == pytest.approx(0.6) and frown[80] == pytest.approx(0.0)
-    assert smile[120] == pytest.approx(0.0, abs=1e-6) and frown[120] == pytest.approx(0.4)
-    assert 0.1 < smile[100] < 0.5 and 0.05 < frown[100] < 0.35  # mid-blend
+    happy, angry = STYLE_VALUES["happy"]["smile"], STYLE_VALUES["angry"]["frown"]
+    assert smile[80] == pytest.approx(happy) and frown[80] == pytest.approx(0.0)
+    assert smile[120] == pytest.approx(0.0, abs=1e-6) and frown[120] == pytest.approx(angry)
+    assert 0.15 * happy < smile[100] < 0.85 * happy  # mid-blend
+    assert 0.15 * angry < frown[100] < 0.85 * angry
     assert np.all(np.diff(smile) <= 1e-7) and np.all(np.diff(frown) >= -1e-7)  # monotone
     hard = style_modulation(StyleTimeline(labels, intensity), fps=FPS, blend_s=0.0)
-    assert hard["smile"][99] == pytest.approx(0.6) and hard["smile"][100] == 0.0
+    assert hard["smile"][99] == pytest.approx(happy) and hard["smile"][100] == 0.0

@@ -42,7 +42,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.sparse import csr_matrix
 
-from avatar_runtime.render.camera import PinholeCamera, rotation_matrix
+from avatar_runtime.render.camera import PinholeCamera
 from avatar_runtime.render.head import HeadModel
 from avatar_runtime.render.raster import AMBIENT, FILL, FILL_DIR, KEY, KEY_DIR, SPEC, SPEC_POWER
 from training.capture.labelling import alpha_expansion, edges_of_faces
@@ -121,12 +121,11 @@ def texel_map(head: HeadModel) -> TexelMap:
 
 
 def posed(head: HeadModel, b: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World vertices (V, 3) and unit normals (V, 3) of the head at weights ``b`` and pose."""
-    r = rotation_matrix(np.asarray(pose[:3], np.float64))
-    local = head.deform(b).astype(np.float64)
+    """World vertices (V, 3) and unit normals (V, 3) of the head at weights ``b`` and pose (each
+    vertex taking its ``follow`` share of the pose, as the rasterizer does)."""
     n = head.normals + np.einsum("k,kvd->vd", b, head.blendshape_normals)
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    return local @ r.T + np.asarray(pose[3:]), n @ r.T
+    world, n = head.posed(head.deform(b), pose, n)
+    return world, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
 
 
 def distort(cam: PinholeCamera, dist: np.ndarray, p_cam: np.ndarray) -> np.ndarray:

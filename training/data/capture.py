@@ -48,13 +48,15 @@ _Y_LO, _Y_HI = -0.30, 0.20  # the range of head heights of the neck-shading tabl
 
 
 def _outline_vertices(head: HeadModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vertices that can form the silhouette (skin and ears), their normals and hair labels."""
+    """Vertices that can form the silhouette (skin and ears): their positions, normals, hair
+    labels and (V, 1) shares of the head pose (``HeadModel.follow``; the shirt is never hair)."""
     part = np.asarray(head.part_names)[head.part]
     skin = (head.uvs[:, 1] < mesh.HEAD_V) & np.isin(part, ("cranium", "face", "neck"))
     keep = skin | (part == "ears")
     phi = sf.azimuth(head.uvs[:, 0])
     hair = skin & (head.vertices[:, 1] > sf.hairline(phi) - 0.002) & (part != "neck")
-    return head.vertices[keep].astype(np.float32), head.normals[keep].astype(np.float32), hair[keep]
+    return (head.vertices[keep].astype(np.float32), head.normals[keep].astype(np.float32),
+            hair[keep], head.follow[keep].astype(np.float32)[:, None])
 
 
 def _erode(m: np.ndarray) -> np.ndarray:
@@ -184,7 +186,7 @@ class CaptureRig:
             name: background_plate(name, self.size, self.seed) for name in self.cameras
         }
         """name -> (H, W, 3) uint8 clean plate (the empty-background frame)."""
-        self._verts, self._normals, self._hair = _outline_vertices(head)
+        self._verts, self._normals, self._hair, self._follow = _outline_vertices(head)
         scale = self.size / 256.0
         rng = np.random.default_rng([self.seed, 0x48414952])  # "HAIR": its own stream
         n = max(64, round(1.25 * self.size))  # about 1.2 px per strand slot at the hair outline
@@ -384,11 +386,11 @@ class CaptureRig:
         self, cam: PinholeCamera, rot: np.ndarray, t: np.ndarray, centre: np.ndarray, up: np.ndarray
     ) -> np.ndarray:
         """(N_ANGLES,) how much of the outline at each angle around ``centre`` is hair."""
-        to_cam = cam.rotation @ rot  # head -> camera
-        p = self._verts @ to_cam.T.astype(np.float32) + (cam.rotation @ t + cam.translation).astype(
-            np.float32
-        )
-        n = self._normals @ to_cam.T.astype(np.float32)
+        f, v, nv = self._follow, self._verts, self._normals  # the neck takes part of the pose
+        world = v + f * (v @ rot.T.astype(np.float32) + t.astype(np.float32) - v)
+        n = nv + f * (nv @ rot.T.astype(np.float32) - nv)
+        p = world @ cam.rotation.T.astype(np.float32) + cam.translation.astype(np.float32)
+        n = n @ cam.rotation.T.astype(np.float32)
         cos_p = n[:, 0] * p[:, 0] + n[:, 1] * p[:, 1] + n[:, 2] * p[:, 2]
         grazing = cos_p * cos_p < 0.09 * (p[:, 0] ** 2 + p[:, 1] ** 2 + p[:, 2] ** 2)  # |cos| < 0.3
         p, hair = p[grazing], self._hair[grazing]

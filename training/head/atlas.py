@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image
 
-from training.head import mesh
+from training.head import mesh, torso
 from training.head import surface as sf
 
 LIP = np.array([178.0, 94.0, 92.0])
@@ -53,6 +53,7 @@ class Palette:
     pale_lip: tuple[float, float, float] = (196.0, 132.0, 122.0)
     """Lips pressed thin or stretched (the dynamic mouth texture)."""
     iris: tuple[float, float, float] = (72.0, 98.0, 122.0)
+    shirt: tuple[float, float, float] = torso.SHIRT
 
     def rgb(self, name: str) -> np.ndarray:
         """One colour as a float64 array."""
@@ -220,7 +221,9 @@ def paint_eye(
     lash = _soft(np.abs(dy - up - 0.0004) - 0.00045, 0.0005) * (k > 0.02)
     crease = _soft(np.abs(dy - 0.0060 * k**0.8 - 0.0042) - 0.0003, 0.0008) * (k > 0.1)
     _blend(img, palette.rgb("crease"), 0.5 * front * crease)
-    _blend(img, SCLERA, front * opening)
+    # The eyeball is round: the sclera darkens toward the corners, under the upper lid.
+    _blend(img, SCLERA, front * opening, shade=0.84 + 0.16 * k**0.5
+           - 0.08 * np.clip((dy - up + 0.0016) / 0.0016, 0.0, 1.0))
     ix, iy = iris_offset
     if ix or iy or iris_scale != 1.0:
         r = np.hypot((dx - ix) / iris_scale, dy - 0.0004 - iy)
@@ -238,6 +241,12 @@ def paint_eye(
     _blend(
         img, np.array([250.0, 250.0, 250.0]), 0.8 * front * opening * _soft(glint - 0.0008, 0.0003)
     )
+    # Wet highlights: the fill light's smaller glint, and the tear film on the lower lid's rim.
+    fill = np.hypot(dx - ix - 0.0019, dy - iy - 0.0012)
+    _blend(img, np.array([240.0, 240.0, 245.0]), 0.45 * front * opening * _soft(fill - 0.0004,
+                                                                             0.0003))
+    wet = _soft(np.abs(dy - lo - 0.00035) - 0.0002, 0.00025) * (k > 0.05)
+    _blend(img, np.array([246.0, 226.0, 222.0]), 0.5 * front * wet)
     _blend(img, palette.rgb("lash"), front * lash)
 
 
@@ -416,6 +425,7 @@ def paint_atlas(
     skin[corner] = palette.rgb("lip") * 0.8
     skin[inside] = mouth_interior(tex.band, x, lip_rgb=palette.rgb("lip"))[inside]
     _ears(img, size, palette.rgb("skin"))
+    torso.paint_torso(img, size, palette.rgb("shirt"), np.random.default_rng([seed, 0x5348]))
     out = np.empty((size, size, 4), dtype=np.uint8)
     out[..., :3] = np.clip(np.round(img), 0, 255).astype(np.uint8)
     out[..., 3] = 255

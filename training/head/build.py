@@ -17,7 +17,7 @@ import numpy as np
 from avatar_runtime.render.camera import PinholeCamera
 from avatar_runtime.render.head import N_BLENDSHAPES, HeadModel, UVRect, vertex_normals
 from training.head import atlas as atlas_mod
-from training.head import mesh
+from training.head import mesh, torso
 from training.head import surface as sf
 from training.head.expressions import EXPRESSION_NAMES, expression_deltas
 from training.head.identity import DEFAULT_IDENTITY, Identity
@@ -101,6 +101,9 @@ def build_head(identity: Identity = DEFAULT_IDENTITY) -> tuple[HeadModel, np.nda
     g = mesh.build_geometry()
     normals = vertex_normals(g.vertices, g.faces, g.weld)
     deltas = expression_deltas(g, normals)
+    body = g.part == mesh.PART_NAMES.index("torso")
+    deltas[:, body] = 0.0  # no expression moves the shirt
+    follow = torso.follow_weights(g.vertices, body)  # on the default proportions: every actor's
     basis, expr_to_b, report = pca_blendshapes(deltas)
     if not identity.is_default:
         g.vertices = identity.deform(g.vertices)
@@ -129,6 +132,7 @@ def build_head(identity: Identity = DEFAULT_IDENTITY) -> tuple[HeadModel, np.nda
         mouth_rect=mouth_rect,
         eyes_rect=eyes_rect,
         atlas_size=(ATLAS_SIZE, ATLAS_SIZE),
+        follow=follow,
     )
     atlas = atlas_mod.paint_atlas(ATLAS_SIZE, palette=identity.palette)
     return head, atlas, report

@@ -1,4 +1,5 @@
-"""Triangulates the procedural head: skin grid with a split mouth, inner lips, mouth cavity, ears.
+"""Triangulates the procedural head: skin grid with a split mouth, inner lips, mouth cavity, ears,
+and the shirted shoulders (``torso``).
 
 UV layout of the 1024x1024 atlas (v from the top):
 
@@ -7,7 +8,7 @@ UV layout of the 1024x1024 atlas (v from the top):
   vertices sit at its top, lower-lip seam vertices at its bottom, and the inner lips and the mouth
   cavity are mapped inside it. So the mouth rectangle holds lips, teeth, tongue and throat, and the
   dynamic mouth texture can draw what the opening shows.
-* Below ``HEAD_V``: one small chart per ear.
+* Below ``HEAD_V``: one small chart per ear, and the shirt's strip (``torso.CHART``).
 
 The mouth is closed at b = 0: upper and lower seam copies coincide; "jaw_open" moves the lower ones.
 """
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from training.head import surface as sf
+from training.head import torso
 
 HEAD_V = 0.875
 MOUTH_GAP = 0.05
@@ -26,7 +28,7 @@ V_SEAM_TOP = sf.T_SEAM * (HEAD_V - MOUTH_GAP)
 V_SEAM_BOTTOM = V_SEAM_TOP + MOUTH_GAP
 EAR_CHARTS = {+1: (0.005, 0.885, 0.115, 0.995), -1: (0.125, 0.885, 0.235, 0.995)}
 
-PART_NAMES = ("cranium", "face", "nose", "lips", "eyes", "ears", "neck", "mouth_cavity")
+PART_NAMES = ("cranium", "face", "nose", "lips", "eyes", "ears", "neck", "mouth_cavity", "torso")
 CAVITY_CENTER = np.array([0.0, -0.055, 0.066])
 CAVITY_RADII = np.array([0.028, 0.021, 0.030])
 
@@ -296,8 +298,19 @@ def _ear(bld: _Builder, side: int) -> None:
     bld.tri(_orient(pos, f, pts.reshape(-1, 3).mean(0), outward=True))
 
 
+def _torso(bld: _Builder) -> None:
+    """The shirt (``training.head.torso``), after every head vertex so their indices stay."""
+    pts, uv, faces = torso.torso_grid()
+    local = np.arange(pts.shape[0] * pts.shape[1]).reshape(pts.shape[:2])
+    local[:, -1] = local[:, 0]  # the seam column at the back is one point with the first
+    idx = bld.add(pts.reshape(-1, 3), uv.reshape(-1, 2), PART_NAMES.index("torso"), False,
+                  weld=bld.next_weld + local.ravel())
+    pos = np.concatenate(bld.v)
+    bld.tri(_orient(pos, idx[faces], np.array([0.0, -0.26, 0.0]), outward=True))
+
+
 def build_geometry() -> HeadGeometry:
-    """Build the neutral head: skin, inner lips, mouth cavity and both ears."""
+    """Build the neutral head: skin, inner lips, mouth cavity, both ears and the shirt."""
     bld = _Builder()
     upper, lower, cols = _skin(bld)
     row = np.arange(sf.N_COLS + 1)
@@ -310,4 +323,5 @@ def build_geometry() -> HeadGeometry:
     _cavity(bld, (uvs[corners[0], 0], uvs[corners[1], 0]))
     _ear(bld, +1)
     _ear(bld, -1)
+    _torso(bld)
     return bld.geometry()

@@ -181,16 +181,21 @@ def surface_point(phi: np.ndarray, t: np.ndarray) -> np.ndarray:
     p = p + np.stack([np.zeros_like(dz), np.zeros_like(dz), dz], axis=-1)
     hl = hairline(phi)
     hair = HAIR_VOLUME * smoothstep(hl - 0.004, hl + 0.02, p[..., 1])
+    hair *= 1.0 + 1.3 * smoothstep(0.04, 0.11, p[..., 1])  # fuller on top than at the sides
     radial = p - HAIR_CENTER
     radial /= np.maximum(np.linalg.norm(radial, axis=-1, keepdims=True), 1e-9)
     return p + hair[..., None] * radial
 
 
+#: The hairline by |azimuth| (radians): a forehead about 5 cm above the brows, the temples a
+#: little receded, sideburns down to the ear's middle, the hair wrapped over the ear (which sits
+#: at about 1.65 rad) and the nape low at the back.
+_HAIRLINE = np.array([
+    [0.00, 0.086], [0.55, 0.092], [0.95, 0.070], [1.22, 0.034], [1.38, 0.002],
+    [1.50, 0.030], [1.66, 0.040], [1.86, 0.018], [2.40, -0.040], [np.pi, -0.066],
+])  # fmt: skip
+
+
 def hairline(phi: np.ndarray) -> np.ndarray:
-    """Height y above which the scalp is hair, by azimuth (front high, nape low)."""
-    c = np.cos(phi)
-    front = 0.074 + 0.004 * np.cos(3 * phi)
-    side, back = 0.036, -0.060
-    return np.where(
-        c >= 0, side + (front - side) * np.abs(c) ** 0.7, side + (back - side) * np.abs(c) ** 1.5
-    )
+    """Height y above which the scalp is hair, by azimuth (module constant ``_HAIRLINE``)."""
+    return _pchip(_HAIRLINE[:, 0], _HAIRLINE[:, 1], np.abs(np.asarray(phi, np.float64)))
