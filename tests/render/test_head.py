@@ -48,7 +48,8 @@ def test_normals_are_unit(head: HeadModel) -> None:
 
 
 def test_parts_present(head: HeadModel) -> None:
-    for name in ("cranium", "face", "nose", "ears", "neck", "lips", "eyes", "mouth_cavity"):
+    for name in ("cranium", "face", "nose", "ears", "neck", "lips", "eyes", "mouth_cavity",
+                 "torso"):
         assert head.part_mask(name).sum() > 10, name
 
 
@@ -184,3 +185,57 @@ def test_uv_band_inverse() -> None:
     off_seam = np.abs(t - 0.6) > 1e-9
     np.testing.assert_allclose(back[off_seam], t[off_seam], atol=1e-12)
     assert (band[off_seam] == -1).all()
+
+
+def test_the_shirt_stays_and_the_neck_bends(head: HeadModel) -> None:
+    torso, face = head.part_mask("torso"), head.part_mask("face")
+    assert torso.sum() > 500 and np.all(head.follow[torso] == 0) and np.all(head.follow[face] == 1)
+    neck = head.part_mask("neck")
+    y, f = head.vertices[neck, 1], head.follow[neck]
+    order = np.argsort(y)
+    assert np.all(np.diff(f[order]) >= -1e-6) and f.min() == 0 and f.max() == 1  # bends
+    assert np.all(head.blendshapes[:, torso] == 0)  # no expression moves the shirt
+    v, faces = head.vertices.astype(np.float64), head.faces
+    shirt = torso[faces[:, 0]]
+    normal = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])[shirt]
+    axis = v[faces].mean(1)[shirt] * np.array([1.0, 0.0, 1.0])  # out from the body's axis
+    assert np.mean(np.sum(normal * axis, 1) > 0) > 0.98
+
+
+def test_posed_blends_the_pose_by_follow(head: HeadModel) -> None:
+    from avatar_runtime.render.camera import rotation_matrix
+
+    pose = np.array([0.1, -0.2, 0.05, 0.003, -0.002, 0.004])
+    world, normals = head.posed(head.vertices, pose, head.normals)
+    rigid = head.vertices @ rotation_matrix(pose[:3]).T + pose[3:]
+    on, off = head.follow == 1, head.follow == 0
+    np.testing.assert_allclose(world[on], rigid[on], atol=1e-6)
+    np.testing.assert_allclose(world[off], head.vertices[off], atol=1e-7)
+    np.testing.assert_allclose(normals[off], head.normals[off], atol=1e-7)
+    assert head.posed(head.vertices, pose)[1] is None
+
+
+def test_a_head_without_follow_follows_fully(head: HeadModel, tmp_path) -> None:
+    path = tmp_path / "old.npz"
+    head.save_npz(path)
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files if k != "follow"}
+    np.savez(path, **arrays)  # a head written before bodies had their own pose
+    back = HeadModel.load_npz(path)
+    assert back.follow.dtype == np.float32 and np.all(back.follow == 1)
+    np.testing.assert_array_equal(HeadModel.load_npz(_saved(head, tmp_path)).follow, head.follow)
+
+
+def test_follow_outside_zero_one_is_refused(head: HeadModel) -> None:
+    from dataclasses import replace
+
+    with pytest.raises(HeadModelError, match="follow"):
+        replace(head, follow=np.full(head.n_vertices, 1.5, np.float32))
+    with pytest.raises(HeadModelError, match="follow"):
+        replace(head, follow=np.ones(3, np.float32))
+
+
+def _saved(head: HeadModel, tmp_path) -> str:
+    path = tmp_path / "new.npz"
+    head.save_npz(path)
+    return str(path)

@@ -181,3 +181,12 @@ def test_set_camera_switches_views(gl: RasterThread) -> None:
     finally:
         gl.set_camera(default_camera(512))
     np.testing.assert_array_equal(gl.render(ZERO, ZERO).mask[0], front)
+
+
+def test_the_shirt_stays_put_when_the_head_turns(gl: RasterThread) -> None:
+    still = gl.render(ZERO, ZERO).rgba[0].astype(np.int32)
+    turned = gl.render(ZERO, np.array([0.08, 0.25, 0.0, 0.0, 0.0, 0.0])).rgba[0].astype(np.int32)
+    bottom = slice(SIZE - SIZE // 12, SIZE)  # the shirt, below the collar
+    face = slice(SIZE // 4, SIZE // 2)
+    assert np.abs(turned[bottom] - still[bottom]).mean() < 1.0
+    assert np.abs(turned[face] - still[face]).mean() > 10.0
