@@ -1,6 +1,7 @@
-"""The realism check (``benchmarks/eval_realism.py``) on a short run: MediaPipe takes the
-synthetic actor for a face and reads its mouth shut at /p b m/ and open on vowels; a bundle
-whose face it cannot find is reported as such, not as an error."""
+"""The realism check (``training/evaluate/realism.py``; ``benchmarks/eval_realism.py`` is its
+command) on a short run: MediaPipe takes the synthetic actor for a face and reads its mouth shut
+at /p b m/ and open on vowels; a bundle is measured on the runtime path; frames with no face to
+find are figures, not errors."""
 
 from __future__ import annotations
 
@@ -12,9 +13,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
-import eval_realism  # noqa: E402
-
 from training.capture.face_mesh import MediaPipeDetector  # noqa: E402
+from training.evaluate import realism as eval_realism  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +68,27 @@ def test_a_face_not_found_is_a_figure_not_a_crash(detector) -> None:
 def test_a_bundle_without_the_styles_is_refused(tiny_bundle) -> None:
     with pytest.raises(SystemExit, match="angry"):
         eval_realism.bundle_frames(tiny_bundle, 0)
+
+
+def test_the_moments_spread_over_the_sentence_and_one_shuts_the_lips() -> None:
+    from avatar_runtime.text.frontend import TextFrontend
+    from training.evaluate.realism_pictures import SENTENCE, pick_moments
+
+    phonemes = TextFrontend().run(SENTENCE).phonemes
+    spoken = [p for p in phonemes if p.phoneme != "sil"]
+    picks = pick_moments(phonemes)
+    assert len(picks) == 4 and picks == sorted(picks) and picks[-1] > len(spoken) // 2
+    assert any(spoken[i].phoneme in ("P", "B", "M") for i in picks)
+
+
+def test_the_side_by_side_picture(tiny_bundle, tmp_path) -> None:
+    from PIL import Image
+
+    from training.evaluate.realism_pictures import TILE, side_by_side
+
+    out = side_by_side(f"bundle:{tiny_bundle}", "actor", tmp_path / "sbs.jpg",
+                       "Maybe we should go.", styles=("neutral", "sad"))
+    with Image.open(out) as im:
+        assert im.height > 2 * TILE and im.width > 2 * TILE
+    with pytest.raises(ValueError, match="bundle:PATH or actor"):
+        side_by_side("nonsense", "actor", tmp_path / "x.jpg", styles=("neutral",))

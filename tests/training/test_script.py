@@ -121,3 +121,16 @@ def test_whole_sentences_are_never_cut_and_their_starts_are_on_the_timeline(fron
             at = start + first.start_s
             assert any(abs(p.start_s - at) < 1e-6 and p.phoneme == first.phoneme
                        for p in script.phonemes)  # fmt: skip
+
+
+def test_given_sentences_are_said_in_order_then_silence(frontend) -> None:
+    said = ["I really did not expect to see you here today.", "Good morning."]
+    script = write_script(250, np.random.default_rng(0), frontend, lambda t: 1.0, fps=FPS,
+                          sentences=said)  # fmt: skip
+    assert script.sentences == said and len(script.starts) == 2
+    end = script.starts[-1] + frontend.run(said[-1]).speech_s
+    assert all(p.phoneme == "sil" for p in script.phonemes if p.start_s >= end - 1e-9)
+    validate_intervals(script.phonemes, max_duration_s=250 / FPS)
+    short = write_script(20, np.random.default_rng(0), frontend, lambda t: 1.0, fps=FPS,
+                         sentences=said)  # fmt: skip
+    assert short.sentences == said[:1]  # a take too short for both cuts the first, as any take

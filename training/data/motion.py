@@ -321,6 +321,7 @@ def perform_take(
     force_style: tuple[str, float] | None = None,
     whole_sentences: bool = False,
     style_values: dict[str, dict[str, float]] | None = None,
+    sentences: list[str] | None = None,
 ) -> Performance:
     """Perform one take: styles, script, and every frame's expression weights, gaze and pose.
 
@@ -333,6 +334,7 @@ def perform_take(
         force_style: ``(name, intensity)`` for one style over the whole take (tests, figures).
         whole_sentences: no sentence cut at the take's end (``write_script``).
         style_values: the style table (``style_modulation``; default ``STYLE_VALUES``).
+        sentences: say these instead of drawn ones (``write_script``).
 
     Returns:
         The ``Performance``.
@@ -353,7 +355,7 @@ def perform_take(
     mod = style_modulation(timeline, fps=fps, values=style_values)
     script = write_script(
         n_frames, r_script, frontend, lambda s: float(mod["rate"][min(int(s * fps), n_frames - 1)]),
-        fps=fps, whole_sentences=whole_sentences,
+        fps=fps, whole_sentences=whole_sentences, sentences=sentences,
     )  # fmt: skip
     timed = phonemes_to_visemes(script.phonemes, max_duration_s=script.duration_s)
     visemes = sample_frames(timed, fps=fps, duration_s=script.duration_s,

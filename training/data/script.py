@@ -149,6 +149,7 @@ def write_script(
     pause_s: tuple[float, float] = (0.25, 0.9),
     words: Sequence[str] | None = None,
     whole_sentences: bool = False,
+    sentences: Sequence[str] | None = None,
 ) -> Script:
     """Sentences through the frontend, end to end with pauses, until the take is full.
 
@@ -168,6 +169,8 @@ def write_script(
         whole_sentences: never cut a sentence: one that would run past the end is drawn again
             (up to ``REDRAWS`` times), and the take ends in silence instead (a capture take,
             whose transcript must be what its audio says).
+        sentences: say these, in order, instead of drawn ones; the take is silent after the
+            last (figures that compare actors on the same words).
 
     Returns:
         The ``Script``.
@@ -181,17 +184,21 @@ def write_script(
         raise ValueError(f"pause_s must be (shortest, longest) >= 0, not {pause_s}")
     vocabulary = word_list() if words is None else words
     total = n_frames / fps
-    sentences: list[str] = []
+    given = None if sentences is None else iter(sentences)
+    sentences = []
     starts: list[float] = []
     out: list[TimedPhoneme] = []
     t = float(rng.uniform(*pause_s))
     if t > 0:
         _append(out, SILENCE, 0.0, min(t, total))
     while t < total:
-        text = make_sentence(vocabulary, rng)
+        text = make_sentence(vocabulary, rng) if given is None else next(given, None)
+        if text is None:  # the given sentences are said
+            _append(out, SILENCE, t, total)
+            break
         rate = float(np.clip(rate_at(t), MIN_RATE, MAX_RATE))
         result = frontend.run(text, rate=rate)
-        for _ in range(REDRAWS if whole_sentences else 0):
+        for _ in range(REDRAWS if whole_sentences and given is None else 0):
             if t + result.speech_s <= total:
                 break
             text = make_sentence(vocabulary, rng)
