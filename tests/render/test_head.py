@@ -12,6 +12,7 @@ from avatar_runtime.render.head import HeadModel
 from training.head import mesh
 from training.head.atlas import paint_atlas
 from training.head.build import pca_blendshapes
+from training.head.expressions import TEXTURE_ONLY
 
 REQUIRED_EXPRESSIONS = {
     "jaw_open", "lip_funnel", "lip_pucker", "lip_stretch_l", "lip_stretch_r", "lip_press",
@@ -74,7 +75,9 @@ def test_expression_set(head: HeadModel) -> None:
     assert len(head.expression_names) >= 16
     assert REQUIRED_EXPRESSIONS <= set(head.expression_names)
     norms = np.linalg.norm(head.expressions.reshape(len(head.expression_names), -1), axis=1)
-    assert (norms > 1e-3).all()  # every expression moves something
+    geometric = ~np.isin(head.expression_names, TEXTURE_ONLY)
+    assert (norms[geometric] > 1e-3).all()  # every expression moves something,
+    assert (norms[~geometric] == 0).all()  # but the ones the mouth texture draws
 
 
 def test_left_right_expressions_mirror(head: HeadModel) -> None:
@@ -121,8 +124,10 @@ def test_pca_of_head(head: HeadModel, head_build) -> None:
     report = head_build[2]
     assert head.blendshapes.shape == (6, head.n_vertices, 3)
     assert 0.5 < report.energy < 1.0  # 22 shapes do not fit in 6 exactly; see docs/head.md
-    rms = np.sqrt(np.mean(head.expr_to_b.astype(np.float64) ** 2, axis=0))
-    np.testing.assert_allclose(rms, 1.0, rtol=1e-4)
+    geometric = ~np.isin(head.expression_names, TEXTURE_ONLY)
+    rms = np.sqrt(np.mean(head.expr_to_b[geometric].astype(np.float64) ** 2, axis=0))
+    np.testing.assert_allclose(rms, 1.0, rtol=1e-4)  # over the shapes the PCA saw
+    assert np.all(head.expr_to_b[~geometric] == 0)
     # The projection reproduces the reconstruction it reports.
     w = np.eye(len(head.expression_names))[0]
     b = head.expression_to_b(w)

@@ -37,7 +37,9 @@ def test_the_default_actor_keeps_the_shipped_bundles_face(head) -> None:
     x, y, z = head.vertices[:v][moved].T
     features = (np.abs(x) < 0.05) & (y > -0.12) & (y < 0.045) & (z > 0.03)
     assert not features.any()  # brows, eyes, nose, mouth and chin are where they were
-    np.testing.assert_allclose(head.expr_to_b, shipped.expr_to_b, atol=1e-4)
+    shared = [head.expression_names.index(n) for n in shipped.expression_names]
+    assert shared == list(range(len(shared)))  # new expressions come after the shipped ones
+    np.testing.assert_allclose(head.expr_to_b[shared], shipped.expr_to_b, atol=1e-4)
     np.testing.assert_allclose(head.blendshapes[:, :v], shipped.blendshapes, atol=1e-4)
     assert np.all(head.blendshapes[:, v:] == 0)  # the shirt has no expressions
     assert DEFAULT_IDENTITY.is_default and Identity().is_default

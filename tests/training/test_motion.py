@@ -222,3 +222,12 @@ def test_tiny_takes(head, frontend, n: int) -> None:
     assert perf.w.shape[0] == perf.b.shape[0] == perf.pose.shape[0] == perf.gaze.shape[0] == n
     assert perf.visemes.shape == perf.style.labels.shape == (n,)
     assert perf.phonemes[-1].end_s == n / FPS
+
+
+def test_the_tongue_tip_rises_for_dental_and_alveolar_sounds(styled, head) -> None:
+    perf = styled["neutral"]
+    tip = perf.w[:, _col(head, "tongue_tip")]
+    at = lambda *v: tip[np.isin(perf.visemes, [VISEMES.index(x) for x in v])]  # noqa: E731
+    assert at("TH").mean() > 0.6 and at("DD", "nn").mean() > 0.35  # between, behind the teeth
+    assert at("aa", "oh", "ou", "PP").mean() < 0.5 * at("DD", "nn").mean()
+    assert np.abs(np.diff(tip)).max() < 0.5  # coarticulated: no jumps

@@ -207,3 +207,16 @@ def test_bad_inputs_are_refused(painter, head, atlas) -> None:
         painter.paint(np.full(e, np.nan), np.zeros(2))
     with pytest.raises(ValueError, match="not the procedural atlas"):
         TexturePainter(head, np.full_like(atlas, 128))
+
+
+def test_the_tongue_tip_shows_between_the_front_teeth(painter, head) -> None:
+    _, _, w, _ = head.mouth_rect.pixels(*head.atlas_size)
+    rows = _band_rows(head, 0.50, 0.60)  # the gap between the front teeth
+    rgb = lambda img: img[rows, w // 2 - 20 : w // 2 + 20, :3].astype(float)  # noqa: E731
+    pink = lambda img: ((rgb(img)[..., 0] > 150) & (rgb(img)[..., 1] < 120)).mean()  # noqa: E731
+    open_, _ = painter.paint(_w(head, jaw_open=0.25), np.zeros(2))
+    th, _ = painter.paint(_w(head, jaw_open=0.25, tongue_tip=1.0), np.zeros(2))
+    pressed, _ = painter.paint(_w(head, jaw_open=0.25, tongue_tip=1.0, lip_press=1.0),
+                               np.zeros(2))  # fmt: skip
+    assert pink(th) > pink(open_) + 0.3
+    assert pink(pressed) < pink(th) - 0.3  # lips over the teeth hide it

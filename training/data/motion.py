@@ -11,10 +11,11 @@ style):
 sil   rest (all 0)
 PP    lip_press 0.85, jaw_open 0.03
 FF    lower_lip_depress -0.5 (lower lip up under the teeth), upper_lip_raise 0.15, jaw 0.06
-TH    jaw 0.15, upper_lip_raise 0.1, lip_stretch 0.1
-DD    jaw 0.18, lip_stretch 0.1          kk  jaw 0.22               nn  jaw 0.15
-SS    jaw 0.07, lip_stretch 0.3          CH  lip_funnel 0.5, lip_pucker 0.2, jaw 0.12, upper 0.1
-RR    lip_funnel 0.35, lip_pucker 0.15, jaw 0.15
+TH    jaw 0.15, upper_lip_raise 0.1, lip_stretch 0.1, tongue_tip 1 (between the teeth)
+DD    jaw 0.18, lip_stretch 0.1, tongue 0.6   kk  jaw 0.22        nn  jaw 0.15, tongue 0.6
+SS    jaw 0.07, lip_stretch 0.3, tongue 0.3
+CH    lip_funnel 0.5, lip_pucker 0.2, jaw 0.12, upper_lip_raise 0.1, tongue 0.2
+RR    lip_funnel 0.35, lip_pucker 0.15, jaw 0.15, tongue 0.15
 aa    jaw 0.6, lower_lip_depress 0.15    E   jaw 0.35, lip_stretch 0.35
 ih    jaw 0.2, lip_stretch 0.45          oh  jaw 0.45, lip_funnel 0.55
 ou    lip_pucker 0.75, lip_funnel 0.35, jaw 0.15
@@ -23,18 +24,19 @@ ou    lip_pucker 0.75, lip_funnel 0.35, jaw 0.15
 Vowel targets are scaled by stress (1: x1.2, 2: x1.0, 0: x0.75) and every phoneme's by a small
 random factor (log-normal, sd 0.07). Coarticulation follows Cohen and Massaro (1993): phoneme
 ``i`` has, per articulator group ``g`` (jaw: ``jaw_open``; lips: funnel, pucker, stretch,
-upper lip; closure: ``lip_press``, ``lower_lip_depress``), a dominance
+upper lip; closure: ``lip_press``, ``lower_lip_depress``; tongue: ``tongue_tip``), a dominance
 ``D_ig(t) = alpha_ig * exp(-theta_i * max(0, |t - c_i| - h_i))`` around its centre ``c_i``, flat
 over its middle half (``h_i`` = a quarter of its length; a silence is flat over all of it), and
 ``w(t) = sum_i D_ig(t) T_i / sum_i D_ig(t)``. Dominance (alpha jaw, lips, closure; theta in 1/s):
 PP and FF (3, 0.8, 5; 30), so closures are reached; vowels (1, 1, 1; 12), ou/oh lips 1.5;
 tongue consonants DD TH nn kk SS (0.7, 0.3, 0.4; 18), whose lips take their neighbours' shape
 (rounding anticipates /u/ across them), SS and RR lips 0.6 and 0.8, CH lips 1.2; silence
-(1, 1, 1; 8). The style then scales ``jaw_open`` by ``articulation * jaw`` and the lip shapes by
-``articulation`` (``lip_press`` is left alone so every style closes its lips), and adds
-``spread`` to ``lip_stretch_l/r``, ``smile`` to ``smile_l/r`` (with a slow +-15 % drift and a
-per-take left/right asymmetry), ``frown``, ``sneer`` to ``nose_sneer``, ``round`` to
-``lip_pucker`` (x0.6) and ``lip_funnel`` (x0.4).
+(1, 1, 1; 8). The tongue tip's dominance is 1 but for TH 4, DD and nn 3, SS 2 and CH 1.5
+(the consonants that place it). The style then scales ``jaw_open`` by ``articulation * jaw``
+and the lip shapes by ``articulation`` (``lip_press`` is left alone so every style closes its
+lips), and adds ``spread`` to ``lip_stretch_l/r``, ``smile`` to ``smile_l/r`` (with a slow
++-15 % drift and a per-take left/right asymmetry), ``frown``, ``sneer`` to ``nose_sneer``,
+``round`` to ``lip_pucker`` (x0.6) and ``lip_funnel`` (x0.4).
 
 **Eyes.** Blinks are a renewal process (gamma intervals, shape 3, mean ``1 / blink_rate_hz``,
 1.5 times as frequent in pauses); each lasts 0.1-0.3 s (longer with drooping lids), closes in 35 %
@@ -79,13 +81,14 @@ MOUTH_TARGETS: dict[str, dict[str, float]] = {
     "sil": {},
     "PP": {"lip_press": 0.85, "jaw_open": 0.03},
     "FF": {"lower_lip_depress": -0.5, "upper_lip_raise": 0.15, "jaw_open": 0.06},
-    "TH": {"jaw_open": 0.15, "upper_lip_raise": 0.1, **dict.fromkeys(_S, 0.1)},
-    "DD": {"jaw_open": 0.18, **dict.fromkeys(_S, 0.1)},
+    "TH": {"jaw_open": 0.15, "upper_lip_raise": 0.1, **dict.fromkeys(_S, 0.1), "tongue_tip": 1.0},
+    "DD": {"jaw_open": 0.18, **dict.fromkeys(_S, 0.1), "tongue_tip": 0.6},
     "kk": {"jaw_open": 0.22},
-    "CH": {"lip_funnel": 0.5, "lip_pucker": 0.2, "jaw_open": 0.12, "upper_lip_raise": 0.1},
-    "SS": {"jaw_open": 0.07, **dict.fromkeys(_S, 0.3)},
-    "nn": {"jaw_open": 0.15},
-    "RR": {"lip_funnel": 0.35, "lip_pucker": 0.15, "jaw_open": 0.15},
+    "CH": {"lip_funnel": 0.5, "lip_pucker": 0.2, "jaw_open": 0.12, "upper_lip_raise": 0.1,
+           "tongue_tip": 0.2},
+    "SS": {"jaw_open": 0.07, **dict.fromkeys(_S, 0.3), "tongue_tip": 0.3},
+    "nn": {"jaw_open": 0.15, "tongue_tip": 0.6},
+    "RR": {"lip_funnel": 0.35, "lip_pucker": 0.15, "jaw_open": 0.15, "tongue_tip": 0.15},
     "aa": {"jaw_open": 0.6, "lower_lip_depress": 0.15},
     "E": {"jaw_open": 0.35, **dict.fromkeys(_S, 0.35)},
     "ih": {"jaw_open": 0.2, **dict.fromkeys(_S, 0.45)},
@@ -94,11 +97,13 @@ MOUTH_TARGETS: dict[str, dict[str, float]] = {
 }
 """Viseme -> mouth target (expression weights) at neutral style; see the module docstring."""
 
-#: Mouth expressions in their articulator group: 0 jaw, 1 lips, 2 closure.
+#: Mouth expressions in their articulator group: 0 jaw, 1 lips, 2 closure, 3 tongue tip.
 MOUTH_GROUPS: dict[str, int] = {
     "jaw_open": 0, "lip_funnel": 1, "lip_pucker": 1, "lip_stretch_l": 1, "lip_stretch_r": 1,
-    "upper_lip_raise": 1, "lip_press": 2, "lower_lip_depress": 2,
+    "upper_lip_raise": 1, "lip_press": 2, "lower_lip_depress": 2, "tongue_tip": 3,
 }  # fmt: skip
+#: Viseme -> dominance of the tongue tip (default 1): the dental and alveolar consonants own it.
+TONGUE_DOMINANCE: dict[str, float] = {"TH": 4.0, "DD": 3.0, "nn": 3.0, "SS": 2.0, "CH": 1.5}
 _VOWEL_DOM = (1.0, 1.0, 1.0, 12.0)
 _TONGUE_DOM = (0.7, 0.3, 0.4, 18.0)
 DOMINANCE: dict[str, tuple[float, float, float, float]] = {
@@ -193,11 +198,12 @@ def coarticulate(
     group = np.array(list(MOUTH_GROUPS.values()))  # (M,)
     t = (np.arange(n_frames) + 0.5) / fps  # (T,) frame centres
     num = np.zeros((n_frames, len(cols)))  # (T, M)
-    den = np.zeros((n_frames, 3))  # (T, 3)
+    den = np.zeros((n_frames, 4))  # (T, 4): one per articulator group
     jitter = np.exp(0.07 * rng.standard_normal(len(phonemes)))  # (P,)
     for i, p in enumerate(phonemes):
         vis = VISEMES[arpabet_to_viseme(p.phoneme)]
         *alpha, theta = DOMINANCE[vis]
+        alpha.append(TONGUE_DOMINANCE.get(vis, 1.0))
         target = np.array([MOUTH_TARGETS[vis].get(n, 0.0) for n in MOUTH_GROUPS])  # (M,)
         target *= STRESS_SCALE.get(_stress(p.phoneme), 1.0) * jitter[i]
         c, length = 0.5 * (p.start_s + p.end_s), p.end_s - p.start_s
@@ -208,7 +214,7 @@ def coarticulate(
         if a >= b:
             continue
         dom = np.exp(-theta * np.maximum(0.0, np.abs(t[a:b] - c) - h))  # (n,)
-        d = dom[:, None] * np.asarray(alpha)[None, :]  # (n, 3)
+        d = dom[:, None] * np.asarray(alpha)[None, :]  # (n, 4)
         den[a:b] += d
         num[a:b] += d[:, group] * target[None, :]
     w = np.zeros((n_frames, len(names)))  # (T, E)

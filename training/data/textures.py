@@ -251,7 +251,9 @@ class TexturePainter:
         st_l, st_r, sm_l, sm_r = g("lip_stretch_l"), g("lip_stretch_r"), g("smile_l"), g("smile_r")
         stretch, smile = 0.5 * (st_l + st_r), 0.5 * (sm_l + sm_r)
         raise_up, depress, sneer = g("upper_lip_raise"), g("lower_lip_depress"), g("nose_sneer")
-        if jaw or pucker or funnel or press or stretch or smile or raise_up or depress or sneer:
+        tip = min(g("tongue_tip"), 1.0)
+        if (jaw or pucker or funnel or press or stretch or smile or raise_up or depress or sneer
+                or tip):
             cover = min(press + 0.8 * pucker + 0.5 * funnel, 1.0)  # lips rolled over the teeth
             show_up = min(smile + raise_up + 0.5 * stretch + 0.3 * sneer, 1.0)
             show_lo = min(depress + 0.5 * stretch, 1.0)
@@ -271,6 +273,7 @@ class TexturePainter:
                     0.09 + 0.02 * jaw - 0.02 * back,
                 ),
                 "tongue_shade": 1.0 + 0.08 * fwd - 0.3 * back,
+                "tongue_tip": tip * (1.0 - cover),  # lips over the teeth hide it
                 "upper_teeth": (min(max(0.17 - 0.07 * show_up + 0.07 * cover, 0.08), 0.3), 0.33),
                 "lower_teeth": (0.69, min(max(0.83 + 0.06 * show_lo - 0.07 * cover, 0.72), 0.93)),
                 "lower_teeth_shade": 1.0 - 0.2 * min(jaw, 1.0),

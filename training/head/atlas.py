@@ -305,6 +305,7 @@ def mouth_interior(
     throat_beta: float = 0.47,
     front_teeth: tuple[float, float] = (0.0, 0.0),
     lip_rgb: np.ndarray = LIP,
+    tongue_tip: float = 0.0,
 ) -> np.ndarray:
     """Colours (..., 3) of the mouth band (beta = 0 top, 1 bottom) at lateral ``x``.
 
@@ -330,6 +331,9 @@ def mouth_interior(
             upper lip (0.43 to 0.50), the lower one just behind the lower lip (0.60 to 0.67),
             both along a dental arch that recedes and darkens toward the mouth corners.
         lip_rgb: the actor's lip colour (the inner lips are 0.85 of it).
+        tongue_tip: 0..1, the tongue tip raised into the gap between the front teeth: behind
+            them at first (the ridge, for /t d n/), in front of them from 0.5 on (between the
+            teeth, for /th/).
     """
     shape = np.broadcast_shapes(np.shape(beta), np.shape(x))
     dtype = np.result_type(beta, x)
@@ -356,14 +360,23 @@ def mouth_interior(
     lip = np.broadcast_to((beta < upper_teeth[0]) | (beta > lower_teeth[1]), shape)
     wall, throat = MOUTH_WALL * wall_shade, (THROAT * throat_shade).astype(dtype)
     tongue_c, lip_c = (TONGUE * tongue_shade).astype(dtype), lip_rgb * 0.85
+    if tongue_tip:  # the tip: a rounded blob at the teeth's gap, lit as it comes forward
+        r = np.hypot(x / (0.006 + 0.004 * tongue_tip), (beta - 0.56) / (0.02 + 0.035 * tongue_tip))
+        tip_w = tongue_tip * _soft(r - 1.0, 0.25)
+        tip_c = (TONGUE * (1.0 + 0.12 * tongue_tip)).astype(dtype)
     out = np.empty((3,) + shape, dtype=dtype)  # channel-first: whole-plane arithmetic
     for c in range(3):
         col = out[c]
         col[...] = wall[c]
         col[...] = col * (1 - dark) + throat[c] * dark
         col[...] = col * (1 - tongue_w) + tongue_c[c] * tongue_w
+        if tongue_tip:
+            col[...] = col * (1 - tip_w) + tip_c[c] * tip_w
         for t, teeth, plane in rows:
             col[...] = col * (1 - t) + (teeth[c] * plane) * t
+        if tongue_tip > 0.5:
+            front = (2.0 * tongue_tip - 1.0) * tip_w
+            col[...] = col * (1 - front) + tip_c[c] * front
         col[lip] = lip_c[c]
     return np.moveaxis(out, 0, -1)
 

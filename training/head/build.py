@@ -19,7 +19,7 @@ from avatar_runtime.render.head import N_BLENDSHAPES, HeadModel, UVRect, vertex_
 from training.head import atlas as atlas_mod
 from training.head import mesh, torso
 from training.head import surface as sf
-from training.head.expressions import EXPRESSION_NAMES, expression_deltas
+from training.head.expressions import EXPRESSION_NAMES, TEXTURE_ONLY, expression_deltas
 from training.head.identity import DEFAULT_IDENTITY, Identity
 
 ATLAS_SIZE = 1024
@@ -104,7 +104,11 @@ def build_head(identity: Identity = DEFAULT_IDENTITY) -> tuple[HeadModel, np.nda
     body = g.part == mesh.PART_NAMES.index("torso")
     deltas[:, body] = 0.0  # no expression moves the shirt
     follow = torso.follow_weights(g.vertices, body)  # on the default proportions: every actor's
-    basis, expr_to_b, report = pca_blendshapes(deltas)
+    # The PCA sees the expressions that move geometry; the mouth texture draws the others.
+    geo = ~np.isin(EXPRESSION_NAMES, TEXTURE_ONLY)
+    basis, geo_to_b, report = pca_blendshapes(deltas[geo], tuple(np.array(EXPRESSION_NAMES)[geo]))
+    expr_to_b = np.zeros((len(EXPRESSION_NAMES), N_BLENDSHAPES))
+    expr_to_b[geo] = geo_to_b
     if not identity.is_default:
         g.vertices = identity.deform(g.vertices)
         normals = vertex_normals(g.vertices, g.faces, g.weld)

@@ -19,8 +19,11 @@ EXPRESSION_NAMES = (
     "jaw_open", "lip_funnel", "lip_pucker", "lip_stretch_l", "lip_stretch_r", "lip_press",
     "smile_l", "smile_r", "frown_l", "frown_r", "upper_lip_raise", "lower_lip_depress",
     "cheek_puff", "brow_raise", "brow_lower", "blink_l", "blink_r", "eye_squint_l", "eye_squint_r",
-    "nose_sneer", "mouth_left", "mouth_right",
+    "nose_sneer", "mouth_left", "mouth_right", "tongue_tip",
 )  # fmt: skip
+#: Expressions that move no geometry: the dynamic mouth texture draws them (the tongue tip
+#: raised to the teeth and the ridge behind them, for dental and alveolar consonants).
+TEXTURE_ONLY = ("tongue_tip",)
 
 #: Full "jaw_open" turns the jaw by this much (radians) about ``surface.JAW_HINGE``.
 JAW_OPEN_RAD = 0.21
@@ -156,6 +159,7 @@ def _definitions(f: _Fields) -> dict[str, Callable[[], np.ndarray]]:
         ),
         "mouth_left": lambda: f.vec(dx=0.006 * f.lips(0.03, 0.014)),
         "mouth_right": lambda: f.vec(dx=-0.006 * f.lips(0.03, 0.014)),
+        "tongue_tip": lambda: np.zeros_like(f.p),
     }
 
 
