@@ -194,19 +194,22 @@ def _synth(args: argparse.Namespace) -> int:
 def _synth_capture(args: argparse.Namespace, config) -> int:
     from training.capture.synth import synth_capture
 
-    if args.actor < 0:
-        raise AvatarError(f"--actor is a seed >= 0, not {args.actor}")
+    actor = None if args.actor == "default" else args.actor
+    if actor is not None and (not actor.isdigit()):
+        raise AvatarError(f"--actor is a seed >= 0 or 'default', not {args.actor}")
+    actor = None if actor is None else int(actor)
     if args.pictures:
         raise AvatarError("--pictures is for the dataset; a capture folder's frames are videos")
     try:
-        summary = synth_capture(config, args.actor, args.out, truth=args.truth,
+        summary = synth_capture(config, actor, args.out, truth=args.truth,
                                 progress=not args.no_progress)  # fmt: skip
     except FileExistsError as exc:
         raise AvatarError(str(exc)) from None
     frames = sum(t["n_frames"] for t in summary["takes"])
     ident = summary["identity"]["names"]
-    print(f"capture of actor {args.actor} ({ident['skin']}, {ident['iris']} eyes, "
-          f"{ident['hair']} hair): {len(summary['takes'])} takes, {frames} frames, in "
+    who = ("the default actor" if actor is None else
+           f"actor {actor} ({ident['skin']}, {ident['iris']} eyes, {ident['hair']} hair)")
+    print(f"capture of {who}: {len(summary['takes'])} takes, {frames} frames, in "
           f"{summary['build_seconds']} s -> {summary['capture']} (truth: {summary['truth']})")
     return 0
 
@@ -376,9 +379,10 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="new dataset directory")
     p.add_argument("--seed", type=int, help="override the preset's seed")
     p.add_argument("--pictures", help="also write contact_sheet.jpg and style_timeline.png here")
-    p.add_argument("--actor", type=int, metavar="SEED",
-                   help="another actor, drawn from SEED, shot as a capture folder (videos, audio, "
-                        "transcripts: docs/capture.md) instead of a dataset")
+    p.add_argument("--actor", metavar="SEED|default",
+                   help="an actor shot as a capture folder (videos, audio, transcripts: "
+                        "docs/capture.md) instead of a dataset: one drawn from SEED, or the "
+                        "default actor (what avatars/default is built from)")
     p.add_argument("--truth", help="with --actor: where its truth goes (default OUT.truth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)

@@ -133,3 +133,32 @@ def _edit(root: Path, change) -> None:
     change(data["cameras"])
     path.write_text(json.dumps(data))
 
+
+
+def test_the_default_actor_is_shot_as_a_capture(tmp_path, capsys) -> None:
+    """``avatar synth --actor default``: the face of avatars/default, as a capture folder that
+    ``avatar build`` can rebuild it from."""
+    from dataclasses import replace
+
+    from avatar_runtime.render.head import HeadModel
+    from training.capture.synth import synth_capture
+    from training.data.build import get_config
+    from training.head.build import build_head
+
+    summary = synth_capture(replace(get_config("tiny"), takes=(100,)), None, tmp_path / "c",
+                            progress=False)  # fmt: skip
+    assert json.loads((tmp_path / "c" / "capture.json").read_text())["name"] == "default"
+    truth = Path(summary["truth"])
+    assert json.loads((truth / "identity.json").read_text())["seed"] is None
+    shot = HeadModel.load_npz(truth / "head" / "mesh.npz")
+    np.testing.assert_array_equal(shot.vertices, build_head()[0].vertices)
+    CaptureFolder(tmp_path / "c")  # a valid capture folder
+
+
+@pytest.mark.parametrize("bad", ["-1", "first", "1.5"])
+def test_a_bad_actor_is_refused(tmp_path, bad, capsys) -> None:
+    from training.cli import main
+
+    assert main(["synth", "--config", "tiny", "--actor", bad, "--out", str(tmp_path / "x")]) != 0
+    assert "a seed >= 0 or 'default'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

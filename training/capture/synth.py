@@ -1,4 +1,7 @@
-"""``avatar synth --actor SEED``: a synthetic actor's shoot, written as a capture folder.
+"""``avatar synth --actor SEED|default``: a synthetic actor's shoot, written as a capture folder.
+
+``default`` is the default actor (``DEFAULT_IDENTITY``, the face of ``avatars/default``): its
+capture is what the default avatar is built from with ``avatar build``.
 
 The same actor machinery as the dataset builder (``training.data.build``): hidden styles, a
 script, per-frame motion, dynamic textures and the multi-view "real" render. What differs is
@@ -48,11 +51,13 @@ from training.data.styles import STYLES
 from training.data.textures import TexturePainter
 from training.evaluate.hidden import write_hidden_styles
 from training.head.atlas import DEFAULT_PALETTE
-from training.head.identity import Identity
+from training.head.identity import DEFAULT_IDENTITY, Identity
 
 #: Frames per take where the dataset preset's takes are too short for whole sentences (used
 #: when the config's takes are the preset's own).
 TAKES = {"tiny": (125,)}
+#: The default actor's random stream (the others use their seed): apart from every seed's.
+DEFAULT_STREAM = 0x64656661
 #: The shoot's imperfections (module docstring): noise in grey levels, drifts as fractions.
 READ_NOISE, SHOT_NOISE = 1.5, 0.12
 EXPOSURE_SD, EXPOSURE_DRIFT = 0.05, 0.03
@@ -107,10 +112,11 @@ def _drift(rng: np.random.Generator, n: int, fps: int, k: int = 1) -> np.ndarray
 
 
 def synth_capture(
-    config: SynthConfig, actor: int, out: str | Path, *, truth: str | Path | None = None,
+    config: SynthConfig, actor: int | None, out: str | Path, *, truth: str | Path | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Write actor ``actor``'s shoot as a capture folder ``out`` and its truth apart.
+    """Write actor ``actor``'s shoot as a capture folder ``out`` and its truth apart
+    (``actor`` None: the default actor).
 
     Returns:
         A summary: paths, takes and frames, the identity and the build time.
@@ -123,7 +129,8 @@ def synth_capture(
     for d in (out, truth):
         if d.exists() and any(d.iterdir()):
             raise FileExistsError(f"{d} is not empty; choose a new output directory")
-    identity = Identity.from_seed(actor)
+    identity = DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
+    stream = DEFAULT_STREAM if actor is None else actor
     head, atlas, _ = build_head(identity)
     painter = TexturePainter(head, atlas, identity.palette)
     frontend = SpokenFrontend()
@@ -133,14 +140,15 @@ def synth_capture(
     preset = PRESETS.get(config.name)
     takes = TAKES.get(config.name, config.takes) if preset and config.takes == preset.takes \
         else config.takes  # fmt: skip
-    seeds = np.random.SeedSequence([config.seed, actor]).spawn(len(takes))
-    shoot = Shoot(list(cameras), config.seed * 1000 + actor, max(takes), config.fps)
+    seeds = np.random.SeedSequence([config.seed, stream]).spawn(len(takes))
+    shoot = Shoot(list(cameras), config.seed * 1000 + stream, max(takes), config.fps)
     hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
 
     (out / BACKGROUNDS_DIR).mkdir(parents=True, exist_ok=True)
     truth.mkdir(parents=True, exist_ok=True)
     _write_json(out / CAPTURE_FILE, {"format": "avatar-capture", "format_version": 1,
-                                     "fps": config.fps, "name": f"actor{actor}"})  # fmt: skip
+                                     "fps": config.fps,
+                                     "name": "default" if actor is None else f"actor{actor}"})
     recorded = CamerasFile(cameras={c: shoot.recorded(c, cam) for c, cam in cameras.items()})
     _write_json(out / CAMERAS_FILE, recorded.model_dump())
     true = CamerasFile(cameras={c: CameraCalibration.from_camera(v) for c, v in cameras.items()})
