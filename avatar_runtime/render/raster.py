@@ -211,6 +211,7 @@ class Rasterizer:
         cols += [head.blendshapes[k] for k in range(N_BLENDSHAPES)]
         cols += [head.blendshape_normals[k] for k in range(N_BLENDSHAPES)]
         data = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
+        # 16 vertex attributes: exactly the minimum GL 3.3 guarantees (GL_MAX_VERTEX_ATTRIBS).
         names = ["in_pos", "in_normal", "in_uv", "in_follow"]
         names += [f"in_bs{k}" for k in range(N_BLENDSHAPES)]
         names += [f"in_bn{k}" for k in range(N_BLENDSHAPES)]

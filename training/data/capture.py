@@ -47,7 +47,7 @@ N_ANGLES = 180  # bins of the outline radius and hairness
 _Y_LO, _Y_HI = -0.30, 0.20  # the range of head heights of the neck-shading table
 
 
-def _outline_vertices(head: HeadModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _outline_vertices(head: HeadModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Vertices that can form the silhouette (skin and ears): their positions, normals, hair
     labels and (V, 1) shares of the head pose (``HeadModel.follow``; the shirt is never hair)."""
     part = np.asarray(head.part_names)[head.part]
