@@ -33,6 +33,7 @@ import numpy as np
 
 from avatar_runtime.bundle.manifest import UVRect
 from avatar_runtime.errors import HeadModelError
+from avatar_runtime.render.camera import rotation_matrix
 
 if TYPE_CHECKING:
     from avatar_runtime.bundle.loader import Bundle
@@ -145,8 +146,6 @@ class HeadModel:
         """World positions (V, 3) of this head's vertices at ``points`` (V, 3) under the 6-D
         ``pose``, each taking its ``follow`` share of it; with ``normals`` (V, 3), theirs too
         (blended the same way, not renormalised)."""
-        from avatar_runtime.render.camera import rotation_matrix
-
         pose = np.asarray(pose, np.float64).reshape(6)
         rot, f = rotation_matrix(pose[:3]), self.follow.astype(np.float64)[:, None]
         p = np.asarray(points, np.float64)

@@ -228,7 +228,8 @@ def test_a_head_without_follow_follows_fully(head: HeadModel, tmp_path) -> None:
     np.savez(path, **arrays)  # a head written before bodies had their own pose
     back = HeadModel.load_npz(path)
     assert back.follow.dtype == np.float32 and np.all(back.follow == 1)
-    np.testing.assert_array_equal(HeadModel.load_npz(_saved(head, tmp_path)).follow, head.follow)
+    head.save_npz(tmp_path / "new.npz")  # and a head written with it keeps it
+    np.testing.assert_array_equal(HeadModel.load_npz(tmp_path / "new.npz").follow, head.follow)
 
 
 def test_follow_outside_zero_one_is_refused(head: HeadModel) -> None:
@@ -238,9 +239,3 @@ def test_follow_outside_zero_one_is_refused(head: HeadModel) -> None:
         replace(head, follow=np.full(head.n_vertices, 1.5, np.float32))
     with pytest.raises(HeadModelError, match="follow"):
         replace(head, follow=np.ones(3, np.float32))
-
-
-def _saved(head: HeadModel, tmp_path) -> str:
-    path = tmp_path / "new.npz"
-    head.save_npz(path)
-    return str(path)

@@ -185,7 +185,7 @@ def write_script(
     vocabulary = word_list() if words is None else words
     total = n_frames / fps
     given = None if sentences is None else iter(sentences)
-    sentences = []
+    said: list[str] = []
     starts: list[float] = []
     out: list[TimedPhoneme] = []
     t = float(rng.uniform(*pause_s))
@@ -206,7 +206,7 @@ def write_script(
         if whole_sentences and t + result.speech_s > total:
             _append(out, SILENCE, t, total)
             break
-        sentences.append(text)
+        said.append(text)
         starts.append(t)
         for p in result.phonemes:
             start, end = t + p.start_s, min(t + p.end_s, total)
@@ -225,4 +225,4 @@ def write_script(
         _append(out, SILENCE, out[-1].end_s, total)
     out[-1] = TimedPhoneme(out[-1].phoneme, out[-1].start_s, total)
     validate_intervals(out, max_duration_s=total)
-    return Script(sentences=sentences, phonemes=out, duration_s=total, starts=starts)
+    return Script(sentences=said, phonemes=out, duration_s=total, starts=starts)

@@ -83,10 +83,8 @@ def bundle_frames(bundle: Path, seed: int, styles: tuple[str, ...] = STYLES,
                              f"{', '.join(styles)}")
         rng = np.random.default_rng(seed)
         for name in styles:
-            z = engine.z_style(_preset(name))
             for k, v in enumerate(said):
-                motion = None if engine.motion is None else engine.motion.latents(z, len(v), rng)
-                x = engine.animator.whole(v, z, motion)
+                x = speak(engine, v, name, rng)
                 x[:, -POSE:] = _with_pose(x[:, -POSE:], k)  # (rx, ry, rz, tx, ty, tz)
                 rgb.append(over_grey(np.concatenate([engine.render(x[i:i + 64])
                                                      for i in range(0, len(x), 64)])))
@@ -97,10 +95,15 @@ def bundle_frames(bundle: Path, seed: int, styles: tuple[str, ...] = STYLES,
                   np.array(style))
 
 
-def _preset(name: str):
+def speak(engine, visemes: np.ndarray, preset: str, rng: np.random.Generator) -> np.ndarray:
+    """(T, 518) parameters of ``engine`` saying ``visemes`` in its preset ``preset``: the
+    animator with a motion-bank draw from ``rng`` (where the bundle has a bank), as a session
+    animates a whole utterance."""
     from avatar_runtime.session.utterance import StyleValue
 
-    return StyleValue(preset=name)
+    z = engine.z_style(StyleValue(preset=preset))
+    motion = None if engine.motion is None else engine.motion.latents(z, len(visemes), rng)
+    return engine.animator.whole(visemes, z, motion)
 
 
 def actor_frames(seconds: float, seed: int, size: int,

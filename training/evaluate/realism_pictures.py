@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from training.evaluate.realism import STYLES
+from training.evaluate.realism import STYLES, speak
 
 SENTENCE = "I really did not expect to see you here today, but maybe it's better this way."
 MOMENTS = 4
@@ -50,24 +50,17 @@ def _frame_of(p, lead_s: float = 0.0, fps: int = 25) -> int:
 
 def bundle_tiles(bundle: Path, sentence: str, style: str, seed: int) -> tuple[list, list[str]]:
     """(RGB frames at the moments, their phonemes) of ``bundle`` saying ``sentence``."""
-    from avatar_runtime.bundle.manifest import Manifest
     from avatar_runtime.session.engine import Engine
-    from avatar_runtime.session.utterance import StyleValue
     from avatar_runtime.text.frontend import TextFrontend
 
     spoken = TextFrontend().run(sentence, lead_s=LEAD_S, trail_s=LEAD_S)
     picks = pick_moments(spoken.phonemes)
     words = _spoken(spoken.phonemes)
     frames = [_frame_of(words[i], LEAD_S) for i in picks]  # the phonemes' clock has no lead
-    manifest = Manifest.load_json((bundle / "manifest.json").read_bytes())
-    back = np.asarray(Image.open(bundle / next(iter(manifest.backgrounds.values())))
-                      .convert("RGB"), np.float32)  # fmt: skip
     with Engine(bundle) as engine:
-        z = engine.z_style(StyleValue(preset=style))
-        v = spoken.visemes
-        motion = None if engine.motion is None else engine.motion.latents(
-            z, len(v), np.random.default_rng(seed))
-        x = engine.animator.whole(v, z, motion)
+        back = np.asarray(Image.open(bundle / next(iter(engine.manifest.backgrounds.values())))
+                          .convert("RGB"), np.float32)  # fmt: skip
+        x = speak(engine, spoken.visemes, style, np.random.default_rng(seed))
         rgba = engine.render(x[np.minimum(frames, len(x) - 1)])
     if back.shape[:2] != rgba.shape[1:3]:
         back = np.asarray(Image.fromarray(back.astype(np.uint8)).resize(rgba.shape[2:0:-1]),

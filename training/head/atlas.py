@@ -438,7 +438,9 @@ def paint_atlas(
     skin[corner] = palette.rgb("lip") * 0.8
     skin[inside] = mouth_interior(tex.band, x, lip_rgb=palette.rgb("lip"))[inside]
     _ears(img, size, palette.rgb("skin"))
-    torso.paint_torso(img, size, palette.rgb("shirt"), np.random.default_rng([seed, 0x5348]))
+    shirt_rng = np.random.default_rng([seed, 0x5348])  # its own stream: the rest is unchanged
+    torso.paint_torso(img, size, palette.rgb("shirt"),
+                      lambda shape, cells: _noise(shape, cells, shirt_rng))
     out = np.empty((size, size, 4), dtype=np.uint8)
     out[..., :3] = np.clip(np.round(img), 0, 255).astype(np.uint8)
     out[..., 3] = 255

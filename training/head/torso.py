@@ -21,6 +21,8 @@ soft folds and a hemmed collar.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from training.head import surface as sf
@@ -84,29 +86,17 @@ def follow_weights(vertices: np.ndarray, torso: np.ndarray) -> np.ndarray:
     return np.where(torso, 0.0, w).astype(np.float32)
 
 
-def _noise(shape: tuple[int, int], cells: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    """Smooth value noise in [-1, 1] (bilinear over a random grid, wrapping across columns)."""
-    grid = rng.uniform(-1.0, 1.0, (cells[0] + 1, cells[1]))
-    grid = np.concatenate([grid, grid[:, :1]], axis=1)
-    yy = np.linspace(0, cells[0], shape[0])[:, None]
-    xx = np.linspace(0, cells[1], shape[1])[None, :]
-    y0, x0 = np.minimum(yy.astype(int), cells[0] - 1), np.minimum(xx.astype(int), cells[1] - 1)
-    fy, fx = yy - y0, xx - x0
-    fy, fx = fy * fy * (3 - 2 * fy), fx * fx * (3 - 2 * fx)
-    top = grid[y0, x0] * (1 - fx) + grid[y0, x0 + 1] * fx
-    bottom = grid[y0 + 1, x0] * (1 - fx) + grid[y0 + 1, x0 + 1] * fx
-    return top * (1 - fy) + bottom * fy
-
-
-def paint_torso(img: np.ndarray, size: int, shirt: np.ndarray, rng: np.random.Generator) -> None:
-    """Paint the shirt's chart into the (size, size, 3) float atlas ``img``."""
+def paint_torso(img: np.ndarray, size: int, shirt: np.ndarray,
+                noise: Callable[[tuple[int, int], tuple[int, int]], np.ndarray]) -> None:
+    """Paint the shirt's chart into the (size, size, 3) float atlas ``img``; ``noise(shape,
+    cells)`` is the atlas painter's smooth value noise in [-1, 1] on its own stream."""
     u0, v0, u1, v1 = CHART
     x0, y0, x1, y1 = (round(c * size) for c in (u0, v0, u1, v1))
     h, w = y1 - y0, x1 - x0
     s = (np.arange(h)[:, None] + 0.5) / h  # down from the collar
     phi = (np.arange(w)[None, :] + 0.5) / w * 2 * np.pi - np.pi
-    folds = 0.07 * _noise((h, w), (3, 24), rng) * sf.smoothstep(0.1, 0.5, s)
-    grain = 0.035 * _noise((h, w), (h // 2, w // 2), rng)
+    folds = 0.07 * noise((h, w), (3, 24)) * sf.smoothstep(0.1, 0.5, s)
+    grain = 0.035 * noise((h, w), (h // 2, w // 2))
     weave = 0.02 * np.sin(np.arange(w)[None, :] * 2.1) * np.sin(np.arange(h)[:, None] * 1.9)
     hem = 1.0 - 0.16 * np.exp(-0.5 * ((s - 0.03) / 0.018) ** 2)  # the collar's rolled hem
     inside = 1.0 - 0.35 * (s < 0.012)  # the collar's lip, where the inside shows
