@@ -51,7 +51,7 @@ class ServerState:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The server app for ``settings`` (default: from the environment, ``AVATAR_*``)."""
-    from server.routes import avatars, health, render, sessions, stream
+    from server.routes import avatars, health, render, sessions, stream, whep
 
     settings = settings or Settings()
     metrics = Metrics()
@@ -96,7 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics.http_requests.labels(str(response.status_code)).inc()
         return response
 
-    for module in (health, avatars, sessions, render, stream):
+    for module in (health, avatars, sessions, render, stream, whep):
         app.include_router(module.router)
     if settings.web_root is not None:
         from server.routes.web import mount_web

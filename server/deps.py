@@ -43,8 +43,10 @@ class ErrorResponse(BaseModel):
     error: ErrorDetail
 
 
-_DESCRIPTIONS = {400: "Bad request", 401: "Missing or wrong API key", 404: "Not found",
+_DESCRIPTIONS = {400: "Bad request", 401: "Missing or wrong API key (or ticket)",
+                 403: "Origin not allowed", 404: "Not found",
                  409: "Conflict with the session's state", 413: "Request body too large",
+                 415: "Unsupported media type",
                  422: "Invalid request", 429: "Per-key limit (Retry-After)",
                  503: "No capacity, draining, or not ready (Retry-After)"}
 

@@ -10,7 +10,9 @@ Every 4xx and 5xx body is ``{"error": {"code": str, "message": str}}`` (plus ``r
     ├── NotFound          404 not_found
     ├── Conflict          409 conflict           the session's state does not allow it
     ├── PayloadTooLarge   413 payload_too_large
-    ├── Invalid           422 invalid_request    a value the runtime refused
+    ├── UnsupportedMediaType 415 unsupported_media_type   a WHEP offer that is not SDP
+    ├── Invalid           422 invalid_request    a value the runtime refused (an SDP offer:
+    │                                            invalid_sdp, no_acceptable_codec)
     ├── RateLimited       429 rate_limited       per-key limits (Retry-After)
     └── Unavailable       503 unavailable        no capacity, draining, not ready (Retry-After)
 """
@@ -81,6 +83,10 @@ class Conflict(ApiError):
 
 class PayloadTooLarge(ApiError):
     status, code = 413, "payload_too_large"
+
+
+class UnsupportedMediaType(ApiError):
+    status, code = 415, "unsupported_media_type"
 
 
 class Invalid(ApiError):

@@ -163,7 +163,7 @@ class SessionManager:
             now = time.monotonic()
             for s in list(self.sessions.values()):
                 if s.connection is None and now > s.connect_by:
-                    self._spawn(self.free(s, "expired"))
+                    self.spawn(self.free(s, "expired"))
                 elif s.connection is not None and now - s.started > self.settings.max_session_s:
                     s.connection.request_close(StreamClose(
                         CloseCode.POLICY, "session_time_limit", "the session reached its limit "
@@ -176,7 +176,8 @@ class SessionManager:
                         "idle_timeout")
                     s.touch()
 
-    def _spawn(self, coro) -> None:  # noqa: ANN001
+    def spawn(self, coro) -> None:  # noqa: ANN001
+        """Run ``coro`` as a task the manager holds (and awaits at shutdown)."""
         task = asyncio.get_running_loop().create_task(coro)
         self._freeing.add(task)
         task.add_done_callback(self._freeing.discard)

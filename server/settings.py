@@ -139,6 +139,20 @@ class Settings(BaseSettings):
     """The server pings every connection this often."""
     ws_ping_timeout_s: Annotated[float, Field(gt=0, le=600)] = 10.0
     """A connection that has not answered a ping for this long is closed (1011)."""
+    webrtc_stun_urls: Annotated[list[str], NoDecode] = []
+    """STUN servers WHEP peers gather through (``stun:host:port``); none: host candidates only,
+    enough on a LAN or loopback."""
+    webrtc_turn_urls: Annotated[list[str], NoDecode] = []
+    """TURN servers (``turn:host:port?transport=udp``) with the username and credential below,
+    for peers behind NATs that STUN cannot cross."""
+    webrtc_turn_username: str | None = None
+    webrtc_turn_credential: SecretStr | None = None
+    webrtc_connect_timeout_s: Annotated[float, Field(gt=0, le=120)] = 15.0
+    """A WHEP peer that has not connected (ICE and DTLS) this long after its answer is closed
+    and its session freed."""
+    webrtc_consent_interval_s: Annotated[float, Field(gt=0, le=60)] = 5.0
+    """ICE consent checks (RFC 7675) run about this far apart; a peer that misses 6 in a row
+    has gone, and its session is freed within 6 x (1.2 x this + 0.5 s): 39 s by default."""
     graceful_shutdown_s: Annotated[float, Field(ge=0, le=3600)] = 20.0
     """After the drain, how long uvicorn waits for connections before it exits anyway."""
     forwarded_allow_ips: str = "127.0.0.1"
@@ -150,7 +164,8 @@ class Settings(BaseSettings):
     seed: int | None = None
     """Seeds every session's motion (tests); None: random."""
 
-    @field_validator("api_keys", "allowed_origins", mode="before")
+    @field_validator("api_keys", "allowed_origins", "webrtc_stun_urls", "webrtc_turn_urls",
+                     mode="before")
     @classmethod
     def _list_from_env(cls, value: Any) -> Any:
         """A JSON list (``'["k1","k2"]'``) or comma-separated values (``k1,k2``)."""
@@ -177,6 +192,13 @@ class Settings(BaseSettings):
                                             or self.public_url.endswith("/")):
             raise ValueError(f"public_url {self.public_url!r} must be http(s)://host[/path] "
                              "without a trailing slash")
+        for url in self.webrtc_stun_urls + self.webrtc_turn_urls:
+            if not url.startswith(("stun:", "stuns:", "turn:", "turns:")):
+                raise ValueError(f"ICE server {url!r} must be a stun:, stuns:, turn: or turns: URL")
+        if self.webrtc_turn_urls and (self.webrtc_turn_username is None
+                                      or self.webrtc_turn_credential is None):
+            raise ValueError("webrtc_turn_urls need webrtc_turn_username and "
+                             "webrtc_turn_credential")
         for origin in self.allowed_origins:
             if origin == "*" or "://" not in origin or origin.endswith("/"):
                 raise ValueError(f"allowed origin {origin!r} must be scheme://host[:port] "

@@ -145,7 +145,11 @@ class OutQueue:
 
 
 class Connection:
-    """The stream of one session (module docstring)."""
+    """The stream of one session (module docstring). ``server.webrtc`` subclasses it for a
+    WebRTC peer: the same control, pump and lifecycle, with the media going to RTP tracks."""
+
+    encodes = True
+    """Whether the session's ``format`` is encoded here (the WebRTC peer encodes its own)."""
 
     def __init__(self, ws: WebSocket, session: ServerSession, state: ServerState) -> None:
         self.ws, self.session, self.state = ws, session, state
@@ -167,7 +171,7 @@ class Connection:
         """Utterances whose ``started`` the client got and whose end it has not yet."""
         self.encoder: LiveStreamEncoder | None = None
         self._encode_pool: ThreadPoolExecutor | None = None
-        if session.video_format != "rgba":  # one encoder and one encode thread per connection
+        if session.video_format != "rgba" and self.encodes:  # one encoder, one encode thread
             self.encoder = LiveStreamEncoder(session.video_format, session.avatar.engine.size,
                                              session.avatar.engine.fps,
                                              bitrate=s.stream_bitrate)
@@ -386,17 +390,9 @@ class Connection:
                     if self.session.sidecar:
                         self._control(sidecar_message(item.pts, item.utterance_id, item.viseme,
                                                       item.params, repeated=item.repeated))
-                    if self.encoder is not None:
-                        await self._encoded(item)
-                    else:
-                        self.queue.put(Outbound(pack_video(item.pts, item.utterance_id,
-                                                           item.rgba, repeated=item.repeated),
-                                                item.pts, item.utterance_id, video=True,
-                                                frame=True))
+                    await self._video_out(item)
                 elif isinstance(item, AudioChunk):
-                    self.queue.put(Outbound(pack_audio(item.pts, item.utterance_id, item.pcm,
-                                                       item.sample_rate_hz),
-                                            item.pts, item.utterance_id))
+                    self._audio_out(item)
                 elif isinstance(item, Event):
                     self._event(item)
                 if self.queue.lag_frames(item.pts) > limit:
@@ -404,6 +400,18 @@ class Connection:
                                       f"fell over {self.state.settings.slow_client_lag_s:g} s "
                                       "behind the stream")
         raise StreamClose(CloseCode.NORMAL, "session_closed", "the session was closed")
+
+    async def _video_out(self, item: VideoFrame) -> None:
+        if self.encoder is not None:
+            await self._encoded(item)
+        else:
+            self.queue.put(Outbound(pack_video(item.pts, item.utterance_id, item.rgba,
+                                               repeated=item.repeated),
+                                    item.pts, item.utterance_id, video=True, frame=True))
+
+    def _audio_out(self, item: AudioChunk) -> None:
+        self.queue.put(Outbound(pack_audio(item.pts, item.utterance_id, item.pcm,
+                                           item.sample_rate_hz), item.pts, item.utterance_id))
 
     async def _encoded(self, item: VideoFrame) -> None:
         """One frame of an encoded stream. Its bytes are never dropped (the stream would break):

@@ -48,6 +48,9 @@ class SessionCreated(BaseModel):
     session_id: str
     stream_url: str
     """``ws(s)://`` URL of the stream; open it with the ticket within ``expires_in_s``."""
+    whep_url: str
+    """``http(s)://`` URL to POST a WHEP offer to (``application/sdp``, the ticket as ``Bearer``)
+    instead of opening ``stream_url``: the session then plays over WebRTC (docs/protocol.md)."""
     session_url: str
     """``http(s)://`` URL of the session (``/say``, ``/interrupt``, ``/style``, DELETE) on the
     replica that holds it."""
@@ -105,6 +108,7 @@ async def create(state: State, key: Key, body: CreateSession, request: Request) 
     return SessionCreated(session_id=session.id, ticket=ticket,
                           stream_url=f"{ws_base}/v1/sessions/{session.id}/stream",
                           session_url=f"{base}/v1/sessions/{session.id}",
+                          whep_url=f"{base}/v1/sessions/{session.id}/whep",
                           expires_in_s=state.settings.ticket_ttl_s, avatar=avatar.id,
                           fps=avatar.engine.fps, width=w, height=h, format=body.format)
 
