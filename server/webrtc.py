@@ -183,9 +183,10 @@ class RtcChannel:
         if state == "connected":
             self.connected.set()
         elif state in ("failed", "closed") and not self.gone.is_set():
+            # a WHEP viewer ends by DELETE; closing its peer connection or vanishing is a
+            # disconnect (aiortc shows the two alike)
             self.gone.set()
-            self._inbox.put_nowait({"type": "websocket.disconnect",
-                                    "code": 1000 if state == "closed" else 1006})
+            self._inbox.put_nowait({"type": "websocket.disconnect", "code": 1006})
 
     def _attach(self, channel: Any) -> None:
         if self.channel is not None:  # one control channel a peer
