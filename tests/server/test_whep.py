@@ -171,6 +171,8 @@ def test_delete_on_the_location_ends_the_session(server) -> None:
             await viewer.start()
             await viewer.frames.get()
             assert (await c.delete(viewer.resource + "x")).status_code == 404
+            _error(await c.patch(viewer.resource, content="a=candidate:1", headers={
+                "Content-Type": "application/trickle-ice-sdpfrag"}), 405, "method_not_allowed")
             assert (await c.delete(viewer.resource)).status_code == 204
             await wait_free(server)
             assert (await c.get(f"/v1/sessions/{info['session_id']}")).status_code == 404
