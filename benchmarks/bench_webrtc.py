@@ -117,6 +117,7 @@ async def webrtc_path(http: httpx.AsyncClient, pid: int, rounds: int) -> dict:
 
     info = (await http.post("/v1/sessions", json={})).json()
     ttff, video, audio = [], [], []
+    seen = tap_rtp()
     async with WhepViewer(info["whep_url"], info["ticket"]) as viewer:
         with Meter(pid) as meter:
             for r in range(rounds):
@@ -145,10 +146,39 @@ async def webrtc_path(http: httpx.AsyncClient, pid: int, rounds: int) -> dict:
     lag_v, lag_a = np.median(lags_v), np.median(lags_a)
     q = len(lags_a) // 4
     return {"ttff_ms": ttff, "av_offset_ms": float((lag_a - lag_v) * 1e3),
+            "wire_offset_ms": wire_offset_ms(seen),
             "audio_drift_ms": float((np.median(lags_a[-q:]) - np.median(lags_a[:q])) * 1e3),
             "video_drift_ms": float((np.median(lags_v[-q:]) - np.median(lags_v[:q])) * 1e3),
             "server_cpu": meter.server, "client_cpu": meter.client,
             "rtp_anchor_ok": steps_ok, "frames": len(video), "audio_frames": len(audio)}
+
+
+def tap_rtp() -> dict[str, list[tuple[int, float]]]:
+    """Every RTP packet's (timestamp, arrival) by kind, as it reaches this process's receivers,
+    before their jitter buffers (a wrapper on aiortc's packet handler)."""
+    from aiortc.rtcrtpreceiver import RTCRtpReceiver
+
+    seen: dict[str, list[tuple[int, float]]] = {"audio": [], "video": []}
+    handle = RTCRtpReceiver._handle_rtp_packet
+
+    async def tapped(self, packet, arrival_time_ms):  # noqa: ANN001, ANN202
+        seen[self.track.kind].append((packet.timestamp, time.perf_counter()))
+        return await handle(self, packet, arrival_time_ms)
+
+    RTCRtpReceiver._handle_rtp_packet = tapped
+    return seen
+
+
+def wire_offset_ms(seen: dict[str, list[tuple[int, float]]]) -> float:
+    """Audio against video on the wire: arrival minus RTP time (each from its first packet),
+    medians, audio minus video."""
+    lags = {}
+    for kind, clock in (("audio", 48_000), ("video", 90_000)):
+        ts = np.array([t for t, _ in seen[kind]], np.int64)
+        at = np.array([a for _, a in seen[kind]])
+        rtp = np.unwrap(ts.astype(float), period=2**32) if len(ts) else ts
+        lags[kind] = np.median(at - (rtp - rtp[0]) / clock)
+    return float((lags["audio"] - lags["video"]) * 1e3)
 
 
 def _drain(queue: asyncio.Queue) -> list:
@@ -195,6 +225,9 @@ def main() -> None:
           f"times start at 0 and step by whole frames: {rtc['rtp_anchor_ok']}; arrival minus RTP "
           f"time, last quarter against first: audio {rtc['audio_drift_ms']:+.1f} ms, video "
           f"{rtc['video_drift_ms']:+.1f} ms")
+    print(f"webrtc A/V offset on the wire (RTP packets before the receiver's jitter buffers): "
+          f"{rtc['wire_offset_ms']:+.1f} ms; after aiortc's receiver (decoded, as above): "
+          f"{rtc['av_offset_ms']:+.1f} ms")
     if args.json:
         write_json(args.json, {"machine": machine_line(), "figures": figures})
 

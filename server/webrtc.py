@@ -58,7 +58,10 @@ PENDING_MESSAGES = 256
 MAX_BUFFERED = 1 << 20
 """A data channel with more unsent bytes than this is a slow consumer (closed like one)."""
 AUDIO_DEPTH = 50
-"""Audio slots that may wait for the encoder (2 s); beyond, the oldest go."""
+"""Audio slots that may wait for the encoder (2 s at 25 fps); beyond, the oldest go."""
+OPUS_RATE_HZ = 48_000
+OPUS_PACKET = 960
+"""Samples of one 20 ms Opus packet at 48 kHz."""
 
 
 def check_offer(sdp: str) -> SessionDescription:
@@ -136,31 +139,42 @@ class PackedVideo(MediaStreamTrack):
 
 
 class SpeechAudio(MediaStreamTrack):
-    """Speech as RTP audio (Opus), one chunk per frame slot, silence where none is spoken: the
-    track never pauses, so the receiver's jitter buffer and RTP clock run evenly."""
+    """Speech as RTP audio (Opus), every frame slot's chunk, silence where none is spoken: the
+    track never pauses, so the receiver's jitter buffer and RTP clock run evenly.
+
+    The chunks are resampled here to 48 kHz and handed out 20 ms at a time, one Opus packet a
+    frame: aiortc stamps every packet of one encode with the same RTP time, so a 40 ms frame
+    (two packets) would reach the receiver as two packets of one instant."""
 
     kind = "audio"
 
     def __init__(self, fps: int, rate_hz: int = AUDIO_RATE_HZ) -> None:
         super().__init__()
-        self.rate_hz, self.samples = rate_hz, rate_hz // fps
-        self._chunks: deque[tuple[int, np.ndarray]] = deque(maxlen=AUDIO_DEPTH)
+        self.rate_hz = rate_hz
+        self._resampler = av.AudioResampler(format="s16", layout="mono", rate=OPUS_RATE_HZ)
+        self._samples = np.zeros(0, np.int16)
+        self._sent = 0
         self._ready = asyncio.Event()
-        self._silence = np.zeros(self.samples, np.int16)
+        self._silence = np.zeros(rate_hz // fps, np.int16)
 
-    def put(self, pts: int, pcm: np.ndarray | None = None) -> None:
-        self._chunks.append((pts, self._silence if pcm is None else pcm))
+    def put(self, pcm: np.ndarray | None = None) -> None:
+        """The next slot's speech (None: its silence)."""
+        frame = av.AudioFrame.from_ndarray(
+            np.ascontiguousarray(self._silence if pcm is None else pcm, np.int16).reshape(1, -1),
+            format="s16", layout="mono")
+        frame.sample_rate = self.rate_hz
+        out = [f.to_ndarray().reshape(-1) for f in self._resampler.resample(frame)]
+        self._samples = np.concatenate([self._samples, *out])[-AUDIO_DEPTH * OPUS_RATE_HZ // 25:]
         self._ready.set()
 
     async def recv(self) -> av.AudioFrame:
-        while not self._chunks:
+        while len(self._samples) < OPUS_PACKET:
             self._ready.clear()
             await self._ready.wait()
-        pts, pcm = self._chunks.popleft()
-        frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(pcm, np.int16).reshape(1, -1),
-                                           format="s16", layout="mono")
-        frame.sample_rate, frame.time_base = self.rate_hz, Fraction(1, self.rate_hz)
-        frame.pts = pts * self.samples
+        chunk, self._samples = self._samples[:OPUS_PACKET], self._samples[OPUS_PACKET:]
+        frame = av.AudioFrame.from_ndarray(chunk.reshape(1, -1), format="s16", layout="mono")
+        frame.sample_rate, frame.time_base = OPUS_RATE_HZ, Fraction(1, OPUS_RATE_HZ)
+        frame.pts, self._sent = self._sent, self._sent + OPUS_PACKET
         return frame
 
 
@@ -313,12 +327,12 @@ class RtcConnection(Connection):
 
     async def _video_out(self, item: VideoFrame) -> None:
         if item.pts != self._spoken_pts:  # no speech in this slot
-            self.audio.put(item.pts)
+            self.audio.put()
         self.video.put(item)
 
     def _audio_out(self, item: AudioChunk) -> None:
         self._spoken_pts = item.pts
-        self.audio.put(item.pts, item.pcm)
+        self.audio.put(item.pcm)
 
     def _ready_message(self) -> dict:
         return {**super()._ready_message(), "transport": "webrtc",
