@@ -18,6 +18,11 @@ window.avatarApp = app;  // for tests and the curious
 
 function show(id, text) { $(id).textContent = text; }
 
+// app.ws is the control channel: the WebSocket, or the WebRTC data channel (same messages).
+function isOpen() {
+  return Boolean(app.ws) && (app.ws.readyState === WebSocket.OPEN || app.ws.readyState === "open");
+}
+
 function fail(message) {
   app.errors.push(String(message));
   show("error", String(message));
@@ -207,6 +212,7 @@ async function connect() {
   const listing = await api("GET", "/v1/avatars");
   app.avatar = await api("GET", `/v1/avatars/${encodeURIComponent(pickAvatar(listing))}`);
   setUpStyles(app.avatar);
+  if ($("transport").value === "webrtc") return connectWebRtc();
   const { pick, note } = chooseFormat(app.avatar.formats);
   app.format = pick;
   show("format", note);
@@ -220,6 +226,99 @@ async function connect() {
                                                              : onBinary(event.data));
   ws.onclose = (event) => { if (app.ws === ws) onClose(event); };  // not a replaced socket's
   app.ws = ws;
+}
+
+// WebRTC (WHEP, docs/protocol.md section 7): the offer with every candidate (the server takes
+// no trickle ICE), the answer, then VP8 with the matte packed beside the colour (unpacked by
+// the same shader as H.264) and Opus; the data channel carries the control messages.
+const rtc = { pc: null, resource: null, rtp0: null, started: null };
+
+async function connectWebRtc() {
+  app.format = "webrtc";
+  show("format", "webrtc (WHEP: VP8, matte unpacked in a WebGL shader, Opus)");
+  app.session = await api("POST", "/v1/sessions", { avatar: app.avatar.id });
+  const pc = new RTCPeerConnection({ iceServers: [] });
+  pc.addTransceiver("video", { direction: "recvonly" });
+  pc.addTransceiver("audio", { direction: "recvonly" });
+  const channel = pc.createDataChannel("control");
+  channel.onmessage = (event) => onText(event.data);
+  channel.onclose = () => { if (app.ws === channel) onClose({ code: 1006, reason: "" }); };
+  pc.onconnectionstatechange = () => {
+    if (pc.connectionState === "failed" && app.ws === channel) onClose({ code: 1006, reason: "" });
+  };
+  const video = $("video");
+  pc.ontrack = (event) => {
+    if (!video.srcObject) video.srcObject = new MediaStream();
+    video.srcObject.addTrack(event.track);
+    video.play().catch(() => {});
+  };
+  rtc.pc = pc;
+  rtc.rtp0 = null;
+  app.ws = channel;
+  $("avatar").hidden = true;
+  video.hidden = true;
+  $("packed").hidden = false;
+  startUnpacking(video);
+  countRtcFrames(video);
+  await pc.setLocalDescription(await pc.createOffer());
+  await new Promise((done) => {  // host candidates gather at once; a STUN server may take longer
+    if (pc.iceGatheringState === "complete") return done();
+    pc.onicegatheringstatechange = () => pc.iceGatheringState === "complete" && done();
+    setTimeout(done, 3000);
+  });
+  const response = await fetch(app.session.whep_url, {
+    method: "POST", body: pc.localDescription.sdp,
+    headers: { "Content-Type": "application/sdp", Authorization: `Bearer ${app.session.ticket}` } });
+  if (!response.ok) {
+    const e = (await response.json()).error;
+    throw new Error(`${e.code}: ${e.message}`);
+  }
+  rtc.resource = new URL(response.headers.get("Location"), app.session.whep_url).href;
+  await pc.setRemoteDescription({ type: "answer", sdp: await response.text() });
+}
+
+// Frames as the video element presents them: the fps, gaps and TTFF of the WebSocket paths.
+function countRtcFrames(video) {
+  const pc = rtc.pc;
+  const onFrame = (now, meta) => {
+    if (rtc.pc !== pc) return;
+    if (meta.rtpTimestamp !== undefined && rtc.rtp0 === null) rtc.rtp0 = meta.rtpTimestamp;
+    const pts = meta.rtpTimestamp !== undefined
+      ? Math.round((meta.rtpTimestamp - rtc.rtp0) / (90000 / app.fps)) : meta.presentedFrames;
+    const uid = rtc.started !== null && pts >= rtc.started.pts ? rtc.started.uid : "";
+    if (uid) rtc.started = null;
+    frameDrawn(pts, uid);
+    video.requestVideoFrameCallback(onFrame);
+  };
+  video.requestVideoFrameCallback(onFrame);
+}
+
+// The WebRTC receiver's counters (for tests): frames decoded, audio packets and energy.
+app.rtcStats = async () => {
+  if (!rtc.pc) return null;
+  const out = { framesDecoded: 0, audioPackets: 0, audioEnergy: 0 };
+  (await rtc.pc.getStats()).forEach((r) => {
+    if (r.type !== "inbound-rtp") return;
+    if (r.kind === "video") out.framesDecoded = r.framesDecoded || 0;
+    if (r.kind === "audio") {
+      out.audioPackets = r.packetsReceived || 0;
+      out.audioEnergy = r.totalAudioEnergy || 0;
+    }
+  });
+  return out;
+};
+
+function disconnect() {
+  const ws = app.ws;
+  app.ws = null;
+  ws?.close();
+  if (rtc.pc) {
+    if (rtc.resource) fetch(rtc.resource, { method: "DELETE" }).catch(() => {});
+    rtc.pc.close();
+    rtc.pc = null;
+    rtc.resource = null;
+    $("video").srcObject = null;
+  }
 }
 
 function onText(text) {
@@ -239,7 +338,10 @@ function onText(text) {
       app.requestIds.set(m.utterance_id, app.sayTimes.get(m.request_id));
       if (m.request_id === "live") app.liveUid = m.utterance_id;
       break;
-    case "started": app.speaking = m.utterance_id; break;
+    case "started":
+      app.speaking = m.utterance_id;
+      if (app.format === "webrtc") rtc.started = { uid: m.utterance_id, pts: m.pts };
+      break;
     case "ended": case "interrupted": if (app.speaking === m.utterance_id) app.speaking = null; break;
     case "stats": app.serverDropped = m.frames_dropped; show("dropped", String(m.frames_dropped)); break;
     case "error": fail(`${m.code}: ${m.message}`); break;
@@ -321,9 +423,10 @@ function onClose(event) {
 }
 
 function say(text) {
-  if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return fail("not connected");
+  if (!isOpen()) return fail("not connected");
   if (!app.audio) app.audio = new AudioContext();
   app.audio.resume();
+  if (app.format === "webrtc") $("video").muted = false;  // a user gesture: the speech plays
   const requestId = `r${performance.now().toFixed(0)}`;
   app.sayTimes.set(requestId, performance.now());
   app.ws.send(JSON.stringify({ type: "say", request_id: requestId, text,
@@ -353,7 +456,7 @@ app.sayAudio = sayAudio;
 // The microphone: 16-bit PCM at the context's rate, sent as binary messages of a live-audio
 // utterance (audio_start ... end); the face follows within a fraction of a second.
 async function startMic() {
-  if (!app.ws || app.ws.readyState !== WebSocket.OPEN) return fail("not connected");
+  if (!isOpen()) return fail("not connected");
   if (!app.audio) app.audio = new AudioContext();
   await app.audio.resume();
   const stream = await navigator.mediaDevices.getUserMedia(
@@ -369,7 +472,7 @@ async function startMic() {
     for (let i = 0; i < input.length; i++) {
       pcm[i] = Math.max(-32768, Math.min(32767, Math.round(input[i] * 32767)));
     }
-    if (app.ws?.readyState === WebSocket.OPEN) app.ws.send(pcm.buffer);
+    if (isOpen()) app.ws.send(pcm.buffer);
   };
   const mute = ctx.createGain();
   mute.gain.value = 0;  // the processor must reach the destination to run; nothing is heard
@@ -406,7 +509,7 @@ function setStyle(style, label) {
 }
 
 function sendStyle() {
-  if (!app.chosenStyle || !app.ws || app.ws.readyState !== WebSocket.OPEN) return;
+  if (!app.chosenStyle || !isOpen()) return;
   const intensity = Number($("intensity").value);
   const style = { ...app.chosenStyle.style, intensity };
   app.ws.send(JSON.stringify({ type: "set_style", style }));
@@ -507,11 +610,17 @@ $("background").addEventListener("input", (event) => {
 });
 $("avatar-pick").addEventListener("change", () => {  // another avatar: a new session
   app.avatarId = $("avatar-pick").value;
-  app.ws?.close();
+  disconnect();
+  connect().catch((e) => fail(e.message));
+});
+$("transport").value = new URLSearchParams(location.search).get("transport") === "webrtc"
+  ? "webrtc" : "websocket";
+$("transport").addEventListener("change", () => {
+  disconnect();
   connect().catch((e) => fail(e.message));
 });
 $("connect").addEventListener("click", () => {
-  app.ws?.close();
+  disconnect();
   connect().catch((e) => fail(e.message));
 });
 connect().catch((e) => fail(e.message));

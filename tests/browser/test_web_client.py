@@ -178,3 +178,50 @@ def test_the_page_lets_the_user_pick_the_avatar(tiny_bundle, tmp_path):
 
         asyncio.run(go())
         assert server.logs.tracebacks() == []
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_page_plays_over_webrtc(bundles):
+    """``?transport=webrtc``: chromium's RTCPeerConnection posts its offer to the WHEP URL; the
+    packed VP8 is unpacked in the shader with the matte right, Opus audio flows, the data channel
+    carries say and the events, and leaving frees the session."""
+    # host candidates as addresses: the server resolves no mDNS names (docs/protocol.md)
+    flags = ("--disable-features=WebRtcHideLocalIpsWithMdns",)
+    with live_server(bundles, max_sessions=2) as server:
+        async def go() -> None:
+            async with Browser(flags=flags) as browser:
+                await browser.call("Page.navigate", url=server.url + "/?transport=webrtc")
+                await browser.wait_for("window.avatarApp && avatarApp.framesDrawn > 5",
+                                       timeout_s=60)
+                await browser.wait_for("avatarApp.sample() !== null")
+                assert (await browser.js("document.getElementById('format').textContent")
+                        ).startswith("webrtc (")
+                assert (await browser.js("document.getElementById('state').textContent")
+                        ).startswith("streaming")
+                before = await browser.js("avatarApp.rtcStats()")
+                await browser.js(f"avatarApp.say({SENTENCE!r})")
+                await browser.wait_for("avatarApp.speaking !== null")
+                samples = []
+                for _ in range(6):
+                    samples.append(await browser.js("avatarApp.sample()"))
+                    await asyncio.sleep(0.15)
+                await browser.wait_for("avatarApp.speaking === null", timeout_s=30)
+                after = await browser.js("avatarApp.rtcStats()")
+                assert len({s["sum"] for s in samples}) >= 4  # the face moves
+                assert all(s["corner"] < 32 and s["centre"] > 200 for s in samples)  # the matte
+                assert after["framesDecoded"] > before["framesDecoded"] + 25
+                assert after["audioPackets"] > before["audioPackets"] + 50  # 20 ms packets
+                assert after["audioEnergy"] > before["audioEnergy"]  # speech, not only silence
+                assert await browser.js("avatarApp.ttffMs") > 0
+                assert await browser.js("avatarApp.errors") == []
+                assert browser.page_errors() == []
+                assert len(server.state.manager.sessions) == 1
+                await browser.call("Page.navigate", url="about:blank")  # the peer goes away
+                deadline = asyncio.get_running_loop().time() + 45
+                while server.state.manager.sessions:
+                    assert asyncio.get_running_loop().time() < deadline, "not freed"
+                    await asyncio.sleep(0.1)
+
+        asyncio.run(go())
+        assert server.logs.tracebacks() == []

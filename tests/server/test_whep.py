@@ -122,8 +122,12 @@ def test_a_peer_plays_frames_speech_and_control(server) -> None:
                                    "request_id": "r1"})
                 kinds = await _messages_until(viewer, "ended")
                 assert {"queued", "started", "ended"} <= set(kinds)
-                peak = max(int(np.abs(a.pcm).max()) for a in _drain(viewer.audio))
-                assert peak > 1000, "no speech was heard"
+                heard = _drain(viewer.audio)
+                assert max(int(np.abs(a.pcm).max()) for a in heard) > 1000, "no speech heard"
+                times = np.array([a.time_s for a in heard])  # one 20 ms packet each, in order
+                assert np.allclose(np.diff(times), 0.02, atol=1e-3)
+                assert sum(len(a.pcm) for a in heard) == round((times[-1] - times[0]) * 48_000) \
+                    + len(heard[-1].pcm)
                 await viewer.send({"type": "ping", "request_id": "p"})
                 assert "pong" in await _messages_until(viewer, "pong")
                 await viewer.send({"type": "nonsense"})
