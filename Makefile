@@ -21,11 +21,13 @@ install: system-packages $(STAMP)
 system-packages:
 	@scripts/install_system_packages.sh apt-packages.txt
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml clients/pipecat/pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@# torch first, pinned: it comes from the CPU wheel on disk; a bare requirement pulls CUDA.
 	@case ",$(EXTRAS)," in *,train,*) $(BIN)/pip install -q torch==2.13.0 ;; esac
 	$(BIN)/pip install -q -e '.[$(EXTRAS)]'
+	@# the pipecat service is its own package (clients/pipecat); developers and CI test it
+	@case ",$(EXTRAS)," in *,dev,*) $(BIN)/pip install -q -e clients/pipecat ;; esac
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
