@@ -7,6 +7,8 @@ mid-utterance is survived.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import json
 import time
 
 import numpy as np
@@ -158,3 +160,75 @@ def test_the_service_survives_a_server_restart_mid_utterance(bundles, speech):
     images_after = [t for t, f in stamps.seen if t > restart.restarted
                     and isinstance(f, OutputImageRawFrame)]
     assert len(images_after) > 50 and len(spoke_after) > 25  # the pipeline went on
+
+
+def test_the_example_bot_plays_to_an_aiortc_peer_over_loopback(server):
+    """The offline bot (SmallWebRTCTransport, espeak-ng, a scripted reply) answers a real
+    aiortc peer: it greets it with the avatar's face and voice, says what an app message asks,
+    and ends when the peer leaves."""
+    from aiortc import RTCConfiguration, RTCPeerConnection, RTCSessionDescription
+    from aiortc.mediastreams import MediaStreamError
+    from avatar_pipecat.bot import build_bot
+    from pipecat.transports.smallwebrtc.connection import SmallWebRTCConnection
+    from pipecat.workers.runner import WorkerRunner
+
+    async def go() -> dict:
+        pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
+        pc.addTransceiver("audio", direction="recvonly")  # SmallWebRTC's order: audio, video
+        pc.addTransceiver("video", direction="recvonly")
+        channel = pc.createDataChannel("chat")
+        opened = asyncio.Event()
+        channel.on("open", opened.set)
+        got: dict[str, list] = {"video": [], "audio": []}
+
+        async def read(track) -> None:  # noqa: ANN001
+            with contextlib.suppress(MediaStreamError):
+                while True:
+                    frame = await track.recv()
+                    got[track.kind].append((time.perf_counter(), frame.to_ndarray()))
+
+        readers = []
+        pc.on("track", lambda track: readers.append(asyncio.ensure_future(read(track))))
+        await pc.setLocalDescription(await pc.createOffer())
+        connection = SmallWebRTCConnection()
+        await connection.initialize(sdp=pc.localDescription.sdp, type="offer")
+        answer = connection.get_answer()
+        await pc.setRemoteDescription(RTCSessionDescription(answer["sdp"], answer["type"]))
+        worker = build_bot(connection, server.url, size=(128, 128))
+        runner = WorkerRunner(handle_sigint=False)
+        await runner.add_workers(worker)
+        running = asyncio.ensure_future(runner.run())
+
+        async def spoken(after: float, timeout_s: float = 30) -> float:
+            async with asyncio.timeout(timeout_s):
+                while True:
+                    loud = [t for t, a in got["audio"] if t > after and np.abs(a).max() > 500]
+                    if len(loud) > 25:
+                        return loud[0]
+                    await asyncio.sleep(0.1)
+
+        t0 = time.perf_counter()
+        first = await spoken(t0)  # the greeting
+        async with asyncio.timeout(10):
+            await opened.wait()
+        t1 = time.perf_counter()
+        channel.send(json.dumps({"type": "message", "say": "Goodbye for now."}))
+        second = await spoken(t1 + 0.1)
+        video = list(got["video"])
+        await pc.close()
+        async with asyncio.timeout(30):
+            await running  # the peer left: the bot ends
+        for r in readers:
+            r.cancel()
+        return {"first": first - t0, "second": second - t1, "video": video}
+
+    async def bounded() -> dict:
+        async with asyncio.timeout(120):
+            return await go()
+
+    result = asyncio.run(bounded())
+    assert len(result["video"]) > 25  # a second or more of the avatar, at 25 fps
+    shape = result["video"][-1][1].shape
+    assert shape[:2] == (128, 128) or shape[0] == 128 * 3 // 2  # yuv420p planes or RGB
+    assert result["first"] < 20 and result["second"] < 10
+    assert server.logs.tracebacks() == []

@@ -58,6 +58,11 @@ from clients.python.avatar_client import AvatarClient, ClientError, Session, Str
 log = logging.getLogger("avatar_pipecat")
 SERVER_RATE_HZ = 22050
 """The rate of the audio the server streams back (docs/protocol.md, section 2)."""
+CHUNK_BYTES = 32_000
+"""The largest live-audio message sent (the server's limit is 64 KiB a message, and 200
+messages a second: 1 s of 16 kHz audio, 0.67 s at 24 kHz, in one)."""
+FIRST_CONNECT_S = 10.0
+"""How long the first turn waits for the first session (a bot may greet before it is open)."""
 
 
 @dataclass
@@ -158,6 +163,9 @@ class AvatarVideoService(FrameProcessor):
 
     async def _speak(self, frame: TTSAudioRawFrame) -> None:
         """One chunk of the bot's speech to the server (a turn opens with its first)."""
+        if not self._connected.is_set() and self.reconnects == 0:
+            with contextlib.suppress(TimeoutError):  # the first session may still be opening
+                await asyncio.wait_for(self._connected.wait(), FIRST_CONNECT_S)
         if self._session is None or not self._connected.is_set():
             return  # reconnecting: this turn is lost
         pcm = np.frombuffer(frame.audio, np.int16)
@@ -171,7 +179,9 @@ class AvatarVideoService(FrameProcessor):
                            "sample_rate_hz": frame.sample_rate, "request_id": self._opened}
                 await self._session.send(message | ({"style": self._style}
                                                     if self._style is not None else {}))
-            await self._session.send_audio(pcm.tobytes())
+            data = pcm.tobytes()  # a TTS may push seconds at once: the server takes 64 KiB
+            for i in range(0, len(data), CHUNK_BYTES):
+                await self._session.send_audio(data[i:i + CHUNK_BYTES])
         except (OSError, ConnectionClosed):
             pass  # the reader sees the stream go and reconnects
 
