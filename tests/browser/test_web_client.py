@@ -188,7 +188,8 @@ def test_the_page_plays_over_webrtc(bundles):
     carries say and the events, and leaving frees the session."""
     # host candidates as addresses: the server resolves no mDNS names (docs/protocol.md)
     flags = ("--disable-features=WebRtcHideLocalIpsWithMdns",)
-    with live_server(bundles, max_sessions=2) as server:
+    # a page that navigates away may leave without a DTLS close: consent checks 0.3 s apart
+    with live_server(bundles, max_sessions=2, webrtc_consent_interval_s=0.3) as server:
         async def go() -> None:
             async with Browser(flags=flags) as browser:
                 await browser.call("Page.navigate", url=server.url + "/?transport=webrtc")
@@ -218,7 +219,7 @@ def test_the_page_plays_over_webrtc(bundles):
                 assert browser.page_errors() == []
                 assert len(server.state.manager.sessions) == 1
                 await browser.call("Page.navigate", url="about:blank")  # the peer goes away
-                deadline = asyncio.get_running_loop().time() + 45
+                deadline = asyncio.get_running_loop().time() + 6 * (1.2 * 0.3 + 0.5) + 3
                 while server.state.manager.sessions:
                     assert asyncio.get_running_loop().time() < deadline, "not freed"
                     await asyncio.sleep(0.1)

@@ -232,3 +232,30 @@ def test_an_answered_peer_that_never_connects_is_freed(server) -> None:
 
     run(go())
     assert server.metric("sessions_total", outcome="connect_timeout") >= 1
+
+
+def test_a_drain_refuses_new_offers_and_closes_a_peer_with_its_reason(bundles):
+    with live_server(bundles, max_sessions=2, drain_timeout_s=0) as s:
+        async def go() -> list[dict]:
+            async with httpx.AsyncClient(base_url=s.url, timeout=30) as c:
+                info, late = await new_session(c), await new_session(c)
+                viewer = WhepViewer(info["whep_url"], info["ticket"])
+                await viewer.start()
+                await viewer.frames.get()
+                s.server.handle_exit(15, None)  # SIGTERM: drain, then every stream ends 1012
+                messages: list[dict] = []
+                async with asyncio.timeout(15):
+                    while not messages or messages[-1]["type"] != "error":
+                        messages.append(await viewer.messages.get())
+                with contextlib.suppress(httpx.HTTPError):  # refused, or already gone
+                    r = await c.post(late["whep_url"], content=await offer_sdp(),
+                                     headers=SDP | {"Authorization": f"Bearer {late['ticket']}"})
+                    assert r.status_code in (401, 404, 503), r.text
+                await viewer.close(delete=False)
+                return messages
+
+        messages = run(go())
+        assert messages[-1]["code"] == "server_draining" and messages[-1]["retry_after_s"]
+        s._thread.join(30)
+        assert not s._thread.is_alive()
+        assert s.logs.tracebacks() == []
