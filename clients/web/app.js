@@ -269,8 +269,10 @@ async function connectWebRtc() {
   const response = await fetch(app.session.whep_url, {
     method: "POST", body: pc.localDescription.sdp,
     headers: { "Content-Type": "application/sdp", Authorization: `Bearer ${app.session.ticket}` } });
-  if (!response.ok) {
+  if (!response.ok) {  // the peer goes: Connect (or a 1012 retry) makes a new session
     const e = (await response.json()).error;
+    pc.close();
+    rtc.pc = null;
     throw new Error(`${e.code}: ${e.message}`);
   }
   rtc.resource = new URL(response.headers.get("Location"), app.session.whep_url).href;
