@@ -41,16 +41,12 @@ from pathlib import Path
 import httpx
 import numpy as np
 import websockets
+from bench_server import SENTENCES  # the same sentences as the server benchmark
 from loadgen import free_port, start_server
 from machine import machine_line, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-SENTENCES = (
-    "Hello, I am your assistant. How can I help you today?",
-    "The weather in Lisbon is sunny, with a light breeze from the west.",
-    "Your meeting with the design team starts at half past three.",
-)
 TICK = 90_000 // 25
 AUDIO_TICK = 48_000 // 25
 

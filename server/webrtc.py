@@ -342,7 +342,8 @@ class RtcConnection(Connection):
 
 def configure(settings: Settings) -> None:
     """Process-wide: aioice's consent interval (it has no per-connection setting), and its
-    per-candidate-pair INFO lines kept out of the server's log."""
+    per-candidate-pair INFO lines kept out of the server's log. Run with each offer, not once:
+    a process holding several apps (the tests) gives each peer its own app's interval."""
     aioice.ice.CONSENT_INTERVAL = settings.webrtc_consent_interval_s
     for name in ("aioice", "aiortc"):
         logging.getLogger(name).setLevel(logging.WARNING)

@@ -23,6 +23,18 @@ from tests.server.conftest import live_server
 
 ROOT = Path(__file__).resolve().parents[2]
 SENTENCE = "Hello, I am your assistant. How can I help you today?"
+
+
+async def say_and_sample(browser: Browser) -> list[dict]:
+    """The page says ``SENTENCE``; six samples of what it shows (``avatarApp.sample()``)
+    0.15 s apart once it speaks."""
+    await browser.js(f"avatarApp.say({SENTENCE!r})")
+    await browser.wait_for("avatarApp.speaking !== null")
+    samples = []
+    for _ in range(6):
+        samples.append(await browser.js("avatarApp.sample()"))
+        await asyncio.sleep(0.15)
+    return samples
 @pytest.mark.browser
 @pytest.mark.slow
 @pytest.mark.parametrize(("query", "fmt"), [("", "webm-vp8"), ("?format=rgba", "rgba"),
@@ -52,12 +64,7 @@ def test_the_page_streams_the_avatar_with_its_matte(bundles, tmp_path, query, fm
                             document.getElementById('style-name').textContent]; })()""")
                 assert sent[0]["intensity"] == 0.5 and len(sent[0]["point"]) == 2
                 assert sent[1].endswith("× 0.50")  # the slider rescales the chosen style
-                await browser.js(f"avatarApp.say({SENTENCE!r})")
-                await browser.wait_for("avatarApp.speaking !== null")
-                samples = []
-                for _ in range(6):
-                    samples.append(await browser.js("avatarApp.sample()"))
-                    await asyncio.sleep(0.15)
+                samples = await say_and_sample(browser)
                 shot = await browser.call("Page.captureScreenshot", format="png")
                 rect = await browser.js("""(() => { const r = document.getElementById('backdrop')
                     .getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; })()""")
@@ -201,12 +208,7 @@ def test_the_page_plays_over_webrtc(bundles):
                 assert (await browser.js("document.getElementById('state').textContent")
                         ).startswith("streaming")
                 before = await browser.js("avatarApp.rtcStats()")
-                await browser.js(f"avatarApp.say({SENTENCE!r})")
-                await browser.wait_for("avatarApp.speaking !== null")
-                samples = []
-                for _ in range(6):
-                    samples.append(await browser.js("avatarApp.sample()"))
-                    await asyncio.sleep(0.15)
+                samples = await say_and_sample(browser)
                 await browser.wait_for("avatarApp.speaking === null", timeout_s=30)
                 after = await browser.js("avatarApp.rtcStats()")
                 assert len({s["sum"] for s in samples}) >= 4  # the face moves

@@ -152,13 +152,19 @@ def _drain(queue: asyncio.Queue) -> list:
     return items
 
 
+async def playing_viewer(c: httpx.AsyncClient) -> tuple[dict, WhepViewer]:
+    """A new session and a viewer that has its first frame."""
+    info = await new_session(c)
+    viewer = WhepViewer(info["whep_url"], info["ticket"])
+    await viewer.start()
+    await viewer.frames.get()
+    return info, viewer
+
+
 def test_a_peer_that_closes_without_delete_is_freed_at_once(server) -> None:
     async def go() -> None:
         async with httpx.AsyncClient(base_url=server.url, timeout=30) as c:
-            info = await new_session(c)
-            viewer = WhepViewer(info["whep_url"], info["ticket"])
-            await viewer.start()
-            await viewer.frames.get()
+            info, viewer = await playing_viewer(c)
             await viewer.close(delete=False)  # DTLS close_notify, no DELETE
             await wait_free(server, timeout_s=2)
 
@@ -170,10 +176,7 @@ def test_a_peer_that_closes_without_delete_is_freed_at_once(server) -> None:
 def test_delete_on_the_location_ends_the_session(server) -> None:
     async def go() -> None:
         async with httpx.AsyncClient(base_url=server.url, timeout=30) as c:
-            info = await new_session(c)
-            viewer = WhepViewer(info["whep_url"], info["ticket"])
-            await viewer.start()
-            await viewer.frames.get()
+            info, viewer = await playing_viewer(c)
             assert (await c.delete(viewer.resource + "x")).status_code == 404
             _error(await c.patch(viewer.resource, content="a=candidate:1", headers={
                 "Content-Type": "application/trickle-ice-sdpfrag"}), 405, "method_not_allowed")
