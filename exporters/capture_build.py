@@ -24,7 +24,6 @@ avatar on the 2-core machine (docs/capture.md has its wall time).
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -157,9 +156,7 @@ def _capture(capture: Path, detector) -> dict[str, Any]:
 def _dataset(capture: Path, work: Path, cfg: BuildConfig, detector, progress: bool):
     from training.capture.dataset_stage import capture_to_dataset
 
-    out = work / "dataset"
-    if out.exists():  # an interrupted dataset stage starts again (its fits are cached)
-        shutil.rmtree(out)
+    out = work / "dataset"  # an interrupted stage resumes from its fits and finished takes
     bar = _bar("dataset", progress)
 
     def report(stage: str, frac: float) -> None:
@@ -171,7 +168,8 @@ def _dataset(capture: Path, work: Path, cfg: BuildConfig, detector, progress: bo
         manifest = capture_to_dataset(capture, out, work, size=cfg.size,
                                       keyframe_every=cfg.keyframe_every,
                                       static_keyframes=cfg.static_keyframes, detector=detector,
-                                      config=asdict(cfg), progress=report)  # fmt: skip
+                                      config=asdict(cfg), resume=True,
+                                      progress=report)  # fmt: skip
     finally:
         bar.close()
     fit = manifest["capture"]["fit_rms_px"]

@@ -130,3 +130,71 @@ def test_a_take_too_big_to_decode_in_memory_is_refused_by_name(shoot, monkeypatc
     monkeypatch.setattr(os, "sysconf", lambda name: 1 if name == "SC_PAGE_SIZE" else 2**20)
     with pytest.raises(CaptureError, match="take1: its videos decode to .* split it"):
         check_capture(folder)
+
+
+def test_an_interrupted_dataset_stage_resumes_after_its_last_whole_take(built, tmp_path,
+                                                                        monkeypatch):
+    """A stage killed in its second take keeps the first and writes the same takes.
+
+    The capture is the tiny shoot with its take twice (the fit cached for both), so the two takes
+    must be alike, and their frames, masks and fit the one-take build's. The per-frame texture
+    crops, the stage's slow part, are the static atlas's here, to keep the test short."""
+    from dataclasses import asdict
+
+    from exporters.capture_build import BUILD_CONFIGS
+    from training.capture import dataset_stage
+    from training.capture.face_mesh import MediaPipeDetector
+    from training.data.dataset import CaptureDataset
+
+    root, out, _ = built
+    clean = CaptureDataset(out.with_name("actor1.build") / "dataset")
+    assert [t["name"] for t in clean.manifest["takes"]] == ["take1"]
+    capture, work = tmp_path / "capture", tmp_path / "work"
+    shutil.copytree(root / "capture", capture)
+    shutil.copytree(capture / "takes" / "take1", capture / "takes" / "take2")
+    shutil.copytree(out.with_name("actor1.build") / "fit", work / "fit")
+    shutil.copy(work / "fit" / "take1.npz", work / "fit" / "take2.npz")
+    cfg = BUILD_CONFIGS["tiny"]
+    calls = []
+
+    def static_crops(self, fit, views_of, i, n, static, die_after=None):
+        calls.append(i)
+        if die_after is not None and len(calls) > die_after:
+            raise KeyboardInterrupt
+        return {r: static[y : y + h, x : x + w, :3] for r, (x, y, w, h) in self.rects.items()}
+
+    def build():
+        return dataset_stage.capture_to_dataset(
+            capture, tmp_path / "dataset", work, size=cfg.size, keyframe_every=cfg.keyframe_every,
+            static_keyframes=2, detector=MediaPipeDetector(),
+            config=asdict(cfg), resume=True)
+
+    n_frames = clean.manifest["takes"][0]["n_frames"]
+    monkeypatch.setattr(dataset_stage.Crops, "frame",
+                        lambda *a: static_crops(*a, die_after=n_frames + 3))
+    with pytest.raises(KeyboardInterrupt):
+        build()
+    kept = tmp_path / "dataset" / "takes" / "take1" / "mouth.npy"
+    written = kept.stat().st_mtime_ns
+    assert json.loads((work / dataset_stage.DONE_TAKES).read_text())["takes"] == ["take1"]
+    monkeypatch.setattr(dataset_stage.Crops, "frame", static_crops)
+    calls.clear()
+    manifest = build()
+    assert calls == list(range(n_frames))  # only the second take was written
+    assert kept.stat().st_mtime_ns == written
+    assert [t["name"] for t in manifest["takes"]] == ["take1", "take2"]
+    files = {take: {k.split("/", 2)[2]: v for k, v in manifest["files"].items()
+                    if k.startswith(f"takes/{take}/") and k.endswith(".npy")}
+             for take in ("take1", "take2")}  # fmt: skip
+    assert len(files["take1"]) == 2 + 2 * len(clean.manifest["cameras"])
+    assert files["take1"] == files["take2"]
+    # the captured frames and masks are the one-take build's, byte for byte
+    real = {k.split("/", 2)[2]: v for k, v in clean.manifest["files"].items()
+            if k.startswith(("takes/take1/frames_", "takes/take1/masks_"))}  # fmt: skip
+    assert real.items() <= files["take1"].items()
+    # and the fit; the aligner's phoneme times differ in their last bits from run to run
+    resumed = CaptureDataset(tmp_path / "dataset", verify=True)
+    for take in (resumed.take("take1"), resumed.take("take2")):
+        assert np.array_equal(take.pose, clean.take("take1").pose)
+        assert np.array_equal(take.b, clean.take("take1").b)
+        assert np.mean(take.visemes == clean.take("take1").visemes) > 0.95

@@ -12,7 +12,7 @@ Per take, in order (``docs/capture.md``):
    (``avatar_runtime.speech.aligner``), never from a synthetic actor's truth.
 4. **Textures** (``texture.py``): the view of every triangle chosen on keyframes, one every
    ``keyframe_every`` frames; each frame's mouth and eye crops; the static atlas from the
-   keyframes of every take.
+   keyframes of every take. A killed stage resumes after the last take it wrote whole.
 5. **Frames** for training: each camera's centre square, resized to ``size`` (its calibration
    moved and scaled with it), and a foreground mask by difference from the camera's clean plate
    (``MASK_LEVEL``; the largest region, holes filled): the dataset's masks are *estimated*, which
@@ -26,7 +26,9 @@ actor has no expression weights) and ``gaze`` is zero (the eye texture carries t
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -238,13 +240,41 @@ def static_atlas(ex: TextureExtractor, keys: list[tuple[FitResult, list[View], i
     return out, seen
 
 
+DONE_TAKES = "dataset_takes.json"
+"""In the work folder: the takes whose images this stage wrote whole, and the key of its inputs."""
+
+
+def _inputs_key(capture: Path, fits: dict[str, FitResult], *numbers: int) -> str:
+    h = hashlib.sha256(json.dumps([str(capture.resolve()), SCHEME, MASK_LEVEL, *numbers]).encode())
+    for name, fit in fits.items():
+        h.update(name.encode())
+        for a in (fit.pose, fit.b, fit.shape):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _kept_takes(out: Path, record: Path, key: str) -> tuple[str, ...]:
+    """The takes an interrupted run with the same inputs finished in ``out``; everything else
+    it left there is deleted, so the run goes on from the first unfinished take."""
+    doc = json.loads(record.read_text()) if record.is_file() else {}
+    kept = tuple(doc.get("takes", ())) if doc.get("key") == key else ()
+    if out.exists():
+        stale = [p for p in out.iterdir() if p.name != "takes"]
+        stale += [p for p in (out / "takes").glob("*") if p.name not in kept]
+        for p in stale:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    return tuple(n for n in kept if (out / "takes" / n).is_dir())
+
+
 def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *, size: int,
                        keyframe_every: int, static_keyframes: int, detector: Detector,
-                       config: dict[str, Any],
+                       config: dict[str, Any], resume: bool = False,
                        progress: Callable[[str, float], None] | None = None) -> dict[str, Any]:
     """Write the dataset of capture folder ``capture`` to the new directory ``out`` (module
-    docstring); ``work`` keeps the per-take fits for resuming; ``static_keyframes`` frames,
-    spread over every take, are averaged into the static atlas. Returns the manifest."""
+    docstring); ``work`` keeps the per-take fits and the finished takes for resuming;
+    ``static_keyframes`` frames, spread over every take, are averaged into the static atlas.
+    With ``resume``, ``out`` may hold an interrupted run's output: the takes it finished with
+    the same inputs are kept, and the rest is written again. Returns the manifest."""
     from PIL import Image
 
     from training.head.build import build_head
@@ -314,7 +344,10 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
                     "reference_camera": list(folder.cameras)[reference],
                     "fit_rms_px": {n: float(np.nanmean(f.rms_px)) for n, f in fits.items()}},
     }  # fmt: skip
-    writer = DatasetWriter(out, meta, cameras, small_plates)
+    record = work / DONE_TAKES
+    key = _inputs_key(Path(capture), fits, size, keyframe_every, static_keyframes)
+    kept = _kept_takes(Path(out), record, key) if resume else ()
+    writer = DatasetWriter(out, meta, cameras, small_plates, kept=kept)
     (Path(out) / "head").mkdir()
     head.save_npz(Path(out) / "head" / "mesh.npz")
     (Path(out) / "textures").mkdir()
@@ -322,6 +355,10 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
     done = 0
     for name in names:
         take, fit = folder.takes[name], fits[name]
+        if name in kept:
+            writer.adopt_take(name, take.n_frames)
+            done += take.n_frames
+            continue
         frames = {c: take.frames(c) for c in folder.cameras}
         visemes, alignment = take_visemes(take, take.n_frames, folder.fps)
         tw = writer.begin_take(name, take.n_frames)
@@ -341,6 +378,9 @@ def capture_to_dataset(capture: str | Path, out: str | Path, work: str | Path, *
             done += 1
             report("textures", 0.5 + 0.5 * done / n_total)
         tw.flush()
+        finished = [t["name"] for t in writer.takes]
+        record.with_suffix(".partial").write_text(json.dumps({"key": key, "takes": finished}))
+        record.with_suffix(".partial").replace(record)
     manifest = writer.finish()
     manifest["build_seconds"] = round(time.perf_counter() - t0, 1)
     (work / "dataset_stage.json").write_text(json.dumps(meta["capture"], indent=1))

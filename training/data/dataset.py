@@ -130,6 +130,9 @@ class DatasetWriter:
             names, texture shapes, validation split, producer ...).
         cameras: name -> camera.
         backgrounds: name -> (H, W, 3) uint8 plate.
+        kept: takes an earlier, interrupted writer of the same dataset finished under
+            ``root/takes`` (the capture build's per-take resume); the root may hold nothing
+            else, and ``adopt_take`` lists each of them again.
     """
 
     def __init__(
@@ -138,11 +141,12 @@ class DatasetWriter:
         meta: dict[str, Any],
         cameras: dict[str, PinholeCamera],
         backgrounds: dict[str, np.ndarray],
+        kept: tuple[str, ...] = (),
     ) -> None:
         from PIL import Image
 
         self.root = Path(root)
-        if self.root.exists() and any(self.root.iterdir()):
+        if self.root.exists() and any(self._unexpected(kept)):
             raise DatasetError(f"{self.root} is not empty; choose a new output directory")
         (self.root / "backgrounds").mkdir(parents=True, exist_ok=True)
         (self.root / "takes").mkdir(exist_ok=True)
@@ -154,6 +158,29 @@ class DatasetWriter:
         )
         for name, plate in backgrounds.items():
             Image.fromarray(plate, "RGB").save(self.root / "backgrounds" / f"{name}.png")
+
+    def _unexpected(self, kept: tuple[str, ...]) -> Iterator[Path]:
+        for p in self.root.iterdir():
+            if p.name != "takes":
+                yield p
+            else:
+                yield from (t for t in p.iterdir() if t.name not in kept)
+
+    def adopt_take(self, name: str, n_frames: int) -> None:
+        """List take ``name``, written whole by an earlier writer (``kept``); its files are
+        checked for presence and frame count, and hashed by ``finish`` like the others."""
+        d = self.root / "takes" / name
+        arrays = ["mouth.npy", "eyes.npy", *(f"{k}_{c}.npy" for c in self.cameras
+                                              for k in ("frames", "masks"))]  # fmt: skip
+        for file in [*arrays, "params.npz", "phonemes.json"]:
+            if not (d / file).is_file():
+                raise DatasetError(f"{d / file} is missing; delete {d} to write the take again")
+        for file in arrays:
+            got = np.load(d / file, mmap_mode="r").shape[0]
+            if got != n_frames:
+                raise DatasetError(f"{d / file} has {got} frames, the take has {n_frames}; "
+                                   f"delete {d} to write the take again")  # fmt: skip
+        self.takes.append({"name": name, "n_frames": n_frames})
 
     def begin_take(self, name: str, n_frames: int) -> TakeWriter:
         """Create the memory-mapped arrays of take ``name``."""
