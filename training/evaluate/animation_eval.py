@@ -142,6 +142,8 @@ def lip_sync(params: FaceParams, geometry: LipGeometry,
     """system -> {landmark_px, mouth_mse} on the validation windows; each system maps
     (true x window (T, 518), visemes (T,)) -> predicted X_mouth (T, 256)."""
     _, val = split_segments(params)
+    if not any(len(seg.x) >= WINDOW // 2 for seg in val):
+        raise ValueError(f"no validation segment of {WINDOW // 2} frames or more to score")
     out: dict[str, dict[str, float]] = {}
     for name, system in systems.items():
         px, mse, n = 0.0, 0.0, 0
@@ -285,17 +287,19 @@ def untrained_encoder_like(models: dict[str, nn.Module], seed: int = 0) -> dict[
 
 
 def evaluate_animation(root: str | Path, params: FaceParams, models: dict[str, nn.Module],
-                       ablation: dict[str, nn.Module], geometry: LipGeometry,
+                       ablation: dict[str, nn.Module] | None, geometry: LipGeometry,
                        presets: dict[str, np.ndarray]) -> dict[str, Any]:
     """The whole evaluation as JSON-ready data (see the module docstring); ``presets`` are the
-    named preset vectors."""
+    named preset vectors; without an ``ablation`` (``avatar build`` trains none) the no-style
+    system is left out."""
     lookup = LookupBaseline(params)
     zero = np.zeros(128, np.float32)
     systems = {
         "ours": lambda x, v: animate(models, v, style_of(models, [x])[0])[:, Z_MOUTH],
         "lookup": lambda x, v: lookup(v),
-        "no_style": lambda x, v: animate(ablation, v, zero)[:, Z_MOUTH],
     }
+    if ablation is not None:
+        systems["no_style"] = lambda x, v: animate(ablation, v, zero)[:, Z_MOUTH]
     lips = lip_sync(params, geometry, systems)
     windows, styles = style_windows(root, params)
     spans = [params.x[w.take][w.start:w.stop] for w in windows]
@@ -309,7 +313,8 @@ def evaluate_animation(root: str | Path, params: FaceParams, models: dict[str, n
     return {
         "lip_sync": lips, "lookup_sigma_frames": lookup.sigma,
         "lip_ratio_vs_lookup": lips["ours"]["landmark_px"] / lips["lookup"]["landmark_px"],
-        "lip_ratio_vs_no_style": lips["ours"]["landmark_px"] / lips["no_style"]["landmark_px"],
+        "lip_ratio_vs_no_style": (lips["ours"]["landmark_px"] / lips["no_style"]["landmark_px"]
+                                  if "no_style" in lips else None),
         "probe": {"accuracy": probe, "untrained_encoder_accuracy": untrained,
                   "chance": 1.0 / len(styles),
                   "majority": float(np.bincount(labels).max() / len(labels)),
@@ -328,7 +333,8 @@ def format_table(result: dict[str, Any]) -> str:
         "",
         f"ours / lookup (sigma {result['lookup_sigma_frames']} frames): "
         f"{result['lip_ratio_vs_lookup']:.3f}; ours / no style: "
-        f"{result['lip_ratio_vs_no_style']:.3f} (goal <= 0.7 vs lookup)",
+        + (f"{r:.3f}" if (r := result["lip_ratio_vs_no_style"]) is not None else "no ablation")
+        + " (goal <= 0.7 vs lookup)",
         f"probe z_style -> hidden style: {p['accuracy']:.1%} ({p['folds']}-fold over "
         f"{p['segments']} segments, {p['windows']} windows; untrained encoder "
         f"{p['untrained_encoder_accuracy']:.1%}, chance {p['chance']:.0%}, majority "

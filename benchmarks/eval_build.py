@@ -1,0 +1,162 @@
+"""The fidelity figures of an ``avatar build``, beside the shipped default's committed ones.
+
+Issue 24 asks that a default rebuilt from a capture keep every fidelity figure of today's
+truth-trained default, measured the same way. This scores a build's work folder with the
+evaluations the default's artifacts were scored with:
+
+* **lip sync** (``animation_eval.lip_sync``): the animation net against the viseme-lookup
+  baseline on the validation windows of the build's own face parameters (the lip vertices of
+  the build's fitted head, through the frontal camera at 256^2), and the ratio of the two;
+* **probe** (``animation_eval.probe_accuracy``): z_style of the hidden-style segments to their
+  labels, beside the same probe on an untrained encoder;
+* **transfer** (``animation_eval.transfer``): every shipped preset speaks the six evaluation
+  sentences and a classifier of the truth windows' motion statistics names the style. A build's
+  presets have no names (no labels); each is named here after the hidden style most of its
+  k-means cluster's training windows have (``name_clusters``), the evaluator's naming;
+* **renderer** (``render_eval.evaluate_set``): PSNR, SSIM and matte IoU of I_out on the
+  validation frames of every camera, beside the raw raster composited by its binary mask.
+
+The hidden labels come from the shoot's truth folder (``--truth``), which nothing in the build
+reads. Two things differ from the default's evaluation and are printed with the table: a build
+trains no no-style ablation, and its masks are the capture's, estimated by plate difference,
+where the default's are the synthetic truth. There is no held-out camera: the build trains on
+every camera of the capture.
+
+    .venv/bin/python benchmarks/eval_build.py --work runs/default-rebuilt.build \\
+        --truth runs/default-capture.truth [--json runs/eval-build.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
+
+from machine import machine_line, write_json  # noqa: E402
+
+
+def named_presets(work: Path, models, params, truth: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """The shipped presets (``style-<i>``) under their evaluator names, and the naming."""
+    from training.evaluate.animation_eval import majority_labels, name_clusters
+    from training.evaluate.hidden import load_hidden_styles
+    from training.style_presets import find_presets
+
+    shipped = json.loads((work / "animation" / "presets.json").read_text())
+    z = {name: np.array(p["z_style"], np.float32) for name, p in shipped.items()}
+    # the build's clustering again (seeded): cluster i is preset style-<i + 1>
+    found = find_presets(models, params, k=len(z))
+    styles = [str(s) for s in load_hidden_styles(truth, next(iter(params.x)))["styles"]]
+    names = name_clusters(found.assign, majority_labels(truth, found.spans), styles, k=len(z))
+    return ({names[i]: z[f"style-{i + 1}"] for i in range(len(z))},
+            {f"style-{i + 1}": names[i] for i in range(len(z))})
+
+
+def animation_figures(work: Path, truth: Path) -> dict[str, Any]:
+    from training.animation_infer import load_animation_models
+    from training.data.dataset import CaptureDataset
+    from training.evaluate.animation_eval import LipGeometry, evaluate_animation
+    from training.face_params import load_params
+    from training.train_face import load_face_model
+
+    params = load_params(work / "face" / "params.npz")
+    models, _ = load_animation_models(work / "animation")
+    presets, naming = named_presets(work, models, params, truth)
+    head = CaptureDataset(work / "dataset").head()[0]
+    geometry = LipGeometry(head, load_face_model(work / "face", "mouth")[0],
+                           load_face_model(work / "face", "eyes")[0])  # fmt: skip
+    result = evaluate_animation(truth, params, models, None, geometry, presets)
+    return {**result, "preset_names": naming}
+
+
+def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
+    from training.configs import RendererTrainConfig, config_from_dict
+    from training.data.dataset import CaptureDataset
+    from training.evaluate.render_eval import evaluate_set
+    from training.train_renderer import load_renderer, split_pairs
+
+    ds = CaptureDataset(work / "dataset")
+    model, meta = load_renderer(work / "renderer", "renderer")
+    _, val = split_pairs(work / "pairs", ds, config_from_dict(RendererTrainConfig,
+                                                             meta["config"]))  # fmt: skip
+
+    def load(rows):
+        iorig, frames, plates = val.get(rows)
+        return iorig, frames, plates, val.true_masks(rows)
+
+    return evaluate_set({"ours": model}, load, len(val))
+
+
+def default_figures(artifacts: Path) -> dict[str, Any]:
+    """Today's default, from its committed evaluations (artifacts/*/eval.json)."""
+    anim = json.loads((artifacts / "animation" / "eval.json").read_text())
+    rend = json.loads((artifacts / "renderer" / "eval.json").read_text())["results"]
+    return {"lip_ratio_vs_lookup": anim["lip_ratio_vs_lookup"],
+            "probe": anim["probe"]["accuracy"], "transfer": anim["transfer"]["accuracy"],
+            "renderer": rend["held-out frames"]}  # fmt: skip
+
+
+def table(build: dict[str, Any], default: dict[str, Any]) -> str:
+    r, d = build["renderer"], default["renderer"]
+    rows = [
+        ("lip error, ours / lookup (lower is better)", f"{default['lip_ratio_vs_lookup']:.3f}",
+         f"{build['lip_ratio_vs_lookup']:.3f}"),
+        ("probe z_style -> hidden style", f"{default['probe']:.1%}",
+         f"{build['probe']['accuracy']:.1%}"),
+        ("transfer (predictable statistics)", f"{default['transfer']:.1%}",
+         f"{build['transfer']['accuracy']:.1%}"),
+        ("PSNR, raw raster (validation frames)", f"{d['raster']['psnr']:.2f} dB",
+         f"{r['raster']['psnr']:.2f} dB"),
+        ("PSNR, renderer (validation frames)", f"{d['ours']['psnr']:.2f} dB",
+         f"{r['ours']['psnr']:.2f} dB"),
+        ("PSNR gain over the raw raster", f"{d['ours']['psnr'] - d['raster']['psnr']:+.2f} dB",
+         f"{r['ours']['psnr'] - r['raster']['psnr']:+.2f} dB"),
+        ("matte IoU, raw raster", f"{d['raster']['iou']:.4f}", f"{r['raster']['iou']:.4f}"),
+        ("matte IoU, renderer", f"{d['ours']['iou']:.4f}", f"{r['ours']['iou']:.4f}"),
+    ]
+    lines = ["| figure | today's default (committed) | this build |", "|---|---|---|"]
+    return "\n".join(lines + [f"| {a} | {b} | {c} |" for a, b, c in rows])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--work", type=Path, required=True, help="the build's work folder")
+    p.add_argument("--truth", type=Path, required=True,
+                   help="the shoot's truth folder (its hidden/ style labels)")
+    p.add_argument("--artifacts", type=Path, default=ROOT / "artifacts",
+                   help="today's default's artifacts (their eval.json)")
+    p.add_argument("--json", type=Path)
+    args = p.parse_args(argv)
+    for need in ("face/params.npz", "animation/presets.json", "renderer/renderer.json"):
+        if not (args.work / need).is_file():
+            print(f"error: {args.work / need} is missing; finish the build first "
+                  "(avatar build resumes)", file=sys.stderr)
+            return 1
+    if not (args.truth / "hidden").is_dir():
+        print(f"error: {args.truth / 'hidden'} is missing; --truth is the shoot's truth folder "
+              "(avatar synth writes it beside the capture as <capture>.truth)", file=sys.stderr)
+        return 1
+    print(machine_line(), flush=True)
+    t0 = time.perf_counter()
+    build = animation_figures(args.work, args.truth)
+    build["renderer"] = renderer_figures(args.work)
+    default = default_figures(args.artifacts)
+    print(table(build, default))
+    print(f"\npresets named by their clusters' hidden styles: {build['preset_names']}")
+    print("not like the default's: no no-style ablation (avatar build trains none); the "
+          "build's masks are estimated by plate difference, the default's are the synthetic "
+          f"truth. {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        write_json(args.json, {"machine": machine_line(), "build": build, "default": default})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
