@@ -2,8 +2,10 @@
 # Rebuild avatars/default through `avatar build` from a fresh shoot of the default actor (issue 24),
 # resumable across machines (docs/realism.md, "The rebuild"):
 #   - the shoot is redone where it is missing (seeded and deterministic, about 7 min on the EPYC);
-#   - the per-take fits committed in builds/default/fit/ are put back first, so the dataset stage
-#     skips the fit (about 2 h of the stage on the EPYC);
+#   - what builds/default/ keeps is put back first: the per-take fits (the dataset stage then
+#     skips the fit, about 45 min on the EPYC) and the outputs of the finished face, animation
+#     and renderer stages with their state.json entries (those stages are then skipped; the
+#     dataset stage, which the face and renderer outputs need, is redone);
 #   - every stage after that resumes from the work folder as `avatar build` does.
 # Run it in the background (nohup scripts/rebuild_default.sh > runs/rebuild-default.log 2>&1 &);
 # `scripts/rebuild_default.sh --save` copies what the next machine needs back into builds/default/.
@@ -12,10 +14,23 @@ cd "$(dirname "$0")/.."
 CAPTURE=runs/default-capture
 WORK=runs/default-rebuilt.build
 SAVED=builds/default
+KEPT="face animation renderer"  # stage outputs small enough to commit (tens of MB in all)
 if [ "${1:-}" = "--save" ]; then
   mkdir -p "$SAVED/fit"
   cp "$WORK"/fit/*.npz "$SAVED/fit/"
-  ls -l "$SAVED/fit"
+  .venv/bin/python - "$WORK" "$SAVED" $KEPT <<'PY'
+import json, shutil, sys
+from pathlib import Path
+work, saved, stages = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3:]
+state = json.loads((work / "state.json").read_text())
+keep = {k: v for k, v in state["done"].items() if k in stages}
+for stage in keep:
+    shutil.rmtree(saved / stage, ignore_errors=True)
+    shutil.copytree(work / stage, saved / stage)
+(saved / "state.json").write_text(json.dumps({**state, "done": keep}, indent=1) + "\n")
+print("saved:", ", ".join(["fit", *keep]))
+PY
+  du -sh "$SAVED"/*
   exit 0
 fi
 if [ ! -f "$CAPTURE.done" ]; then
@@ -27,4 +42,23 @@ mkdir -p "$WORK/fit"
 for f in "$SAVED"/fit/*.npz; do
   [ -e "$f" ] && [ ! -e "$WORK/fit/$(basename "$f")" ] && cp "$f" "$WORK/fit/"
 done
+if [ -f "$SAVED/state.json" ]; then
+  .venv/bin/python - "$WORK" "$SAVED" <<'PY'
+import json, shutil, sys
+from pathlib import Path
+work, saved = Path(sys.argv[1]), Path(sys.argv[2])
+kept = json.loads((saved / "state.json").read_text())
+path = work / "state.json"
+state = json.loads(path.read_text()) if path.is_file() else {**kept, "done": {}}
+if {k: state.get(k) for k in ("config", "capture")} != {k: kept[k] for k in ("config", "capture")}:
+    sys.exit(f"{saved}/state.json is of another config or capture than {path}")
+for stage, info in kept["done"].items():
+    if stage not in state["done"]:
+        shutil.rmtree(work / stage, ignore_errors=True)
+        shutil.copytree(saved / stage, work / stage)
+        state["done"][stage] = info
+        print(f"restored the {stage} stage from {saved}")
+path.write_text(json.dumps(state, indent=1) + "\n")
+PY
+fi
 exec .venv/bin/avatar build "$CAPTURE" --out runs/default-rebuilt --config cpu --work "$WORK"
