@@ -4,7 +4,9 @@ Shoots actor ``--actor`` (``avatar synth --actor``; default the development acto
 the MediaPipe detector on every camera's video, and fits shape, pose and b with the recorded
 (slightly wrong) calibration. Beside it, in the same run, the baseline the detector is judged
 against: the same mapped vertices projected from the truth through the true cameras, plus
-Gaussian noise of ``--noise-px``. It prints the machine and a table (docs/capture.md)::
+Gaussian noise of ``--noise-px``. Each fit runs with every ``--jacobian`` (the analytic one and
+the finite differences it replaced, by default), timed. It prints the machine and a table
+(docs/capture.md)::
 
     .venv/bin/python benchmarks/eval_capture_fit.py --config tiny
     .venv/bin/python benchmarks/eval_capture_fit.py --config cpu --frames 250
@@ -34,7 +36,7 @@ from avatar_runtime.render.head import HeadModel  # noqa: E402
 from training.capture.bias import load_bias  # noqa: E402
 from training.capture.correspondence import load_correspondence  # noqa: E402
 from training.capture.face_mesh import MediaPipeDetector  # noqa: E402
-from training.capture.fit import fit_take, undistort_points  # noqa: E402
+from training.capture.fit import FitConfig, fit_take, undistort_points  # noqa: E402
 from training.capture.format import CameraCalibration, CaptureFolder  # noqa: E402
 from training.capture.synth import synth_capture  # noqa: E402
 from training.data.build import get_config  # noqa: E402
@@ -58,6 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", default="tiny", choices=("tiny", "cpu"))
     p.add_argument("--frames", type=int, help="frames of the one take (default: the preset's)")
     p.add_argument("--noise-px", type=float, default=1.0)
+    p.add_argument("--jacobian", nargs="+", default=["analytic", "2-point"],
+                   choices=("analytic", "2-point", "3-point"),
+                   help="the fit's Jacobians to compare (FitConfig.jacobian; 2-point: the "
+                        "finite differences it used before)")
     p.add_argument("--json", help="also write the figures here")
     args = p.parse_args(argv)
     config = get_config(args.config)
@@ -105,11 +111,13 @@ def main(argv: list[str] | None = None) -> int:
                 ("MediaPipe with the detector bias model, recorded calibration", folder.cameras,
                  detected, bias),
                 (f"truth + {args.noise_px:g} px noise, true cameras", true_cams, noisy, None)):
-            t0 = time.perf_counter()
-            fit = fit_take(cams, obs, head, vertices, weights=weights, bias=b_model)
-            rows[label] = errors(fit.pose, fit.b, truth) | {
-                "fit_s": round(time.perf_counter() - t0, 1), "nfev": fit.nfev,
-                "shape_at_bound": int(np.sum(np.abs(fit.shape) > 1.99))}  # fmt: skip
+            for jac in args.jacobian:
+                t0 = time.perf_counter()
+                fit = fit_take(cams, obs, head, vertices, weights=weights, bias=b_model,
+                               config=FitConfig(jacobian=jac))  # fmt: skip
+                rows[f"{label}, {jac} Jacobian"] = errors(fit.pose, fit.b, truth) | {
+                    "fit_s": round(time.perf_counter() - t0, 1), "nfev": fit.nfev,
+                    "shape_at_bound": int(np.sum(np.abs(fit.shape) > 1.99))}  # fmt: skip
     n = summary["takes"][0]["n_frames"]
     print(f"actor {args.actor}, {args.config}: {n} frames, {len(folder.cameras)} cameras at "
           f"{config.size} px; shoot {shoot_s:.0f} s, detection {detect_s:.0f} s; "

@@ -97,3 +97,43 @@ def test_undistort_inverts_opencv_distortion() -> None:
     distorted = np.stack([xd * 300 + 128, yd * 300 + 128], 1)
     back = undistort_points(distorted, k, dist)
     assert np.abs(back - np.stack([x * 300 + 128, y * 300 + 128], 1)).max() < 1e-3
+
+
+@pytest.mark.parametrize("known_shape", [False, True])
+def test_the_analytic_jacobian_is_the_residuals_derivative(problem, head, known_shape) -> None:
+    """Against central differences, with weights, unseen points, the bias model and a frame at
+    rotation zero; and nothing outside the finite-difference sparsity pattern."""
+    from training.capture.fit import _sparsity, take_problem
+
+    cams, _, _, idx = problem
+    rng = np.random.default_rng(3)
+    n_frames, n_points = 4, 30
+    vertices = idx[:n_points]
+    obs = {n: rng.normal(48, 10, (n_frames, n_points, 2)) for n in cams}
+    obs["cam1"][1, 3] = np.nan
+    bias = (rng.normal(0, 1e-3, (n_points, 3)), rng.normal(0, 1e-3, (6, n_points, 3)))
+    shape = rng.normal(0, 0.5, 10) if known_shape else None
+    pb = take_problem(cams, obs, head, vertices, FitConfig(), rng.random(n_points) + 0.5,
+                      shape, bias)  # fmt: skip
+    x = rng.normal(0, 0.1, pb.n_x)
+    x[: n_frames * 12].reshape(n_frames, 12)[:, 3:6] *= 0.1
+    x[:3] = 0.0
+    jac = pb.jacobian(x).toarray()
+    h = 1e-6
+    numeric = np.stack([(pb.residuals(x + h * e) - pb.residuals(x - h * e)) / (2 * h)
+                        for e in np.eye(pb.n_x)], axis=1)  # fmt: skip
+    assert jac.shape == numeric.shape
+    assert np.abs(jac - numeric).max() < 1e-6 * np.abs(numeric).max()
+    pattern = _sparsity(len(cams), n_frames, n_points, len(pb.basis)).toarray() != 0
+    assert not jac[~pattern].any()
+    assert np.abs(jac[pb.n_reproj :]).max() > 0  # the prior and smoothness rows are there
+
+
+def test_the_analytic_and_finite_difference_fits_agree(problem, head) -> None:
+    cams, true_head, params, idx = problem
+    frames = np.arange(0, 20)
+    obs = _observe(cams, true_head, params, idx, frames)
+    fits = [fit_take(cams, obs, head, idx, config=FitConfig(jacobian=j))
+            for j in ("analytic", "2-point")]  # fmt: skip
+    np.testing.assert_allclose(fits[0].pose, fits[1].pose, atol=1e-4)
+    np.testing.assert_allclose(fits[0].b, fits[1].b, atol=1e-3)

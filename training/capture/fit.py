@@ -32,6 +32,7 @@ from scipy.sparse import coo_matrix
 
 from avatar_runtime.render.camera import PinholeCamera
 from avatar_runtime.render.head import HeadModel
+from training.capture.fit_jacobian import GROUPS, take_jacobian
 
 #: Reprojection errors are measured in pixels of an image this wide.
 REFERENCE_WIDTH = 256.0
@@ -62,6 +63,9 @@ class FitConfig:
     lsmr_tol: float = 1e-10
     """LSMR tolerance of each trust-region step: a looser one (its default, 1e-6) stalled the
     solver far from the optimum, 200 evaluations without converging."""
+    jacobian: str = "analytic"
+    """``analytic`` (``fit_jacobian``), or a finite-difference scheme of ``least_squares``
+    (``2-point``: what the fit used before, kept as the measured baseline)."""
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,104 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
     return np.eye(3)[None] + s * kx + c * (kx @ kx)
 
 
+@dataclass
+class TakeProblem:
+    """The least-squares problem of one take (module docstring): the unknowns ``x`` are per
+    frame ``(r, t, b)`` (12 values, frame-major) then ``s``; ``residuals`` and its sparse
+    ``jacobian`` (analytic: ``fit_jacobian``) in the row order of ``_sparsity``."""
+
+    config: FitConfig
+    n_frames: int
+    base: np.ndarray  # (P, 3) landmark vertices (+ the bias model, + a known shape)
+    blend: np.ndarray  # (6, P, 3)
+    basis: np.ndarray  # (Q, P, 3) identity basis, Q = 0 when the shape is known
+    obs: np.ndarray  # (C, T, P, 2) undistorted pixels, 0 where unseen
+    seen: np.ndarray  # (C, T, P) bool
+    unit: np.ndarray  # (C, 1, 1|P, 1) pixels -> reference pixels, times the landmark weights
+    rot: np.ndarray  # (C, 3, 3) camera rotations
+    trans: np.ndarray  # (C, 3)
+    focal: np.ndarray  # (C, 2)
+    centre: np.ndarray  # (C, 2)
+    jacobian_structure: tuple | None = None  # fit_jacobian's cached sparsity
+
+    PER = 12
+
+    @property
+    def n_x(self) -> int:
+        return self.n_frames * self.PER + len(self.basis)
+
+    @property
+    def n_reproj(self) -> int:
+        return int(self.seen.size * 2)
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        frames = x[: self.n_frames * self.PER].reshape(self.n_frames, self.PER)
+        return frames[:, :6], frames[:, 6:], x[self.n_frames * self.PER :]
+
+    def posed(self, x: np.ndarray):
+        """(pose, b, s, rotations (T, 3, 3), local (T, P, 3), camera coordinates (C, T, P, 3))."""
+        pose, b, s = self.unpack(x)
+        local = self.base[None] + np.einsum("tk,kpd->tpd", b, self.blend)
+        if len(self.basis):
+            local = local + np.einsum("q,qpd->pd", s, self.basis)[None]
+        rmat = _rodrigues(pose[:, :3])
+        world = np.einsum("tij,tpj->tpi", rmat, local) + pose[:, None, 3:]
+        cam = np.einsum("cij,tpj->ctpi", self.rot, world) + self.trans[:, None, None]
+        return pose, b, s, rmat, local, cam
+
+    def smooth_scales(self) -> np.ndarray:
+        """(12,) the smoothness unit of each per-frame unknown."""
+        c = self.config
+        return np.repeat([np.radians(c.smooth_rot_deg), c.smooth_t_mm / 1000, c.smooth_b],
+                         [3, 3, 6])  # fmt: skip
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        pose, b, s, _, _, cam = self.posed(x)
+        z = np.maximum(cam[..., 2:], 1e-6)
+        uv = cam[..., :2] / z * self.focal[:, None, None] + self.centre[:, None, None]
+        reproj = np.where(self.seen[..., None], (uv - self.obs) * self.unit, 0.0).reshape(-1)
+        frames = np.concatenate([pose, b], axis=1)
+        scale = self.smooth_scales()
+        smooth = [(np.diff(frames[:, g], axis=0) / scale[g]).reshape(-1) for g in GROUPS]
+        return np.concatenate([reproj, (b / self.config.prior_b).reshape(-1), s, *smooth])
+
+    def jacobian(self, x: np.ndarray):
+        return take_jacobian(self, x)
+
+
+def take_problem(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
+                 template: HeadModel, vertices: np.ndarray, config: FitConfig,
+                 weights: np.ndarray | None, shape: np.ndarray | None,
+                 bias: tuple[np.ndarray, np.ndarray] | None) -> TakeProblem:  # fmt: skip
+    """The problem ``fit_take`` solves (its arguments)."""
+    names = [n for n in cameras if n in observed]
+    if not names:
+        raise ValueError("no camera has landmarks")
+    n_frames, n_points = observed[names[0]].shape[:2]
+    vertices = np.asarray(vertices, dtype=np.int64)
+    base = template.vertices[vertices].astype(np.float64)  # (P, 3)
+    blend = template.blendshapes[:, vertices].astype(np.float64)  # (6, P, 3)
+    if bias is not None:
+        base, blend = base + bias[0], blend + bias[1]
+    fit_shape = config.fit_shape and shape is None
+    basis = shape_basis(template, vertices) if fit_shape else np.zeros((0, n_points, 3))
+    if shape is not None:
+        base = base + np.einsum("q,qpd->pd", shape, shape_basis(template, vertices))
+    obs = np.stack([observed[n] for n in names]).astype(np.float64)  # (C, T, P, 2)
+    seen = np.isfinite(obs).all(axis=-1)  # (C, T, P)
+    cams = [cameras[n] for n in names]
+    widths = np.array([c.width for c in cams], dtype=np.float64)
+    unit = (REFERENCE_WIDTH / widths)[:, None, None, None]  # (C, 1, 1, 1)
+    if weights is not None:
+        unit = unit * np.asarray(weights, dtype=np.float64)[None, None, :, None]  # (C, 1, P, 1)
+    return TakeProblem(config, n_frames, base, blend, basis,
+                       np.where(seen[..., None], obs, 0.0), seen, unit,
+                       np.stack([c.rotation for c in cams]),
+                       np.stack([c.translation for c in cams]),
+                       np.array([[c.fx, c.fy] for c in cams]),
+                       np.array([[c.cx, c.cy] for c in cams]))  # fmt: skip
+
+
 def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
              template: HeadModel, vertices: np.ndarray, *, config: FitConfig = FitConfig(),
              init_pose: np.ndarray | None = None, weights: np.ndarray | None = None,
@@ -162,86 +264,40 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
         bias: the detector's ``(d (P, 3), D (6, P, 3))`` (``bias.load_bias``), added to the
             landmark vertices and their blendshapes.
     """
-    names = [n for n in cameras if n in observed]
-    if not names:
-        raise ValueError("no camera has landmarks")
-    n_frames, n_points = observed[names[0]].shape[:2]
-    vertices = np.asarray(vertices, dtype=np.int64)
-    base = template.vertices[vertices].astype(np.float64)  # (P, 3)
-    blend = template.blendshapes[:, vertices].astype(np.float64)  # (6, P, 3)
-    if bias is not None:
-        base, blend = base + bias[0], blend + bias[1]
-    fit_shape = config.fit_shape and shape is None
-    basis = shape_basis(template, vertices) if fit_shape else np.zeros((0, n_points, 3))
-    if shape is not None:
-        base = base + np.einsum("q,qpd->pd", shape, shape_basis(template, vertices))
-    q = len(basis)
-    obs = np.stack([observed[n] for n in names]).astype(np.float64)  # (C, T, P, 2)
-    seen = np.isfinite(obs).all(axis=-1)  # (C, T, P)
-    obs = np.where(seen[..., None], obs, 0.0)
-    cams = [cameras[n] for n in names]
-    rot = np.stack([c.rotation for c in cams])  # (C, 3, 3)
-    trans = np.stack([c.translation for c in cams])  # (C, 3)
-    focal = np.array([[c.fx, c.fy] for c in cams])
-    centre = np.array([[c.cx, c.cy] for c in cams])
-    widths = np.array([c.width for c in cams], dtype=np.float64)
-    unit = (REFERENCE_WIDTH / widths)[:, None, None, None]  # (C, 1, 1, 1)
-    if weights is not None:
-        unit = unit * np.asarray(weights, dtype=np.float64)[None, None, :, None]  # (C, 1, P, 1)
-    per = 12
-    rot_unit = np.radians(config.smooth_rot_deg)
-
-    def unpack(x: np.ndarray):
-        frames = x[: n_frames * per].reshape(n_frames, per)
-        return frames[:, :6], frames[:, 6:], x[n_frames * per :]
-
-    def residuals(x: np.ndarray) -> np.ndarray:
-        pose, b, s = unpack(x)
-        local = base[None] + np.einsum("tk,kpd->tpd", b, blend)  # (T, P, 3)
-        if q:
-            local = local + np.einsum("q,qpd->pd", s, basis)[None]
-        world = np.einsum("tij,tpj->tpi", _rodrigues(pose[:, :3]), local) + pose[:, None, 3:]
-        cam = np.einsum("cij,tpj->ctpi", rot, world) + trans[:, None, None]
-        z = np.maximum(cam[..., 2:], 1e-6)
-        uv = cam[..., :2] / z * focal[:, None, None] + centre[:, None, None]
-        reproj = np.where(seen[..., None], (uv - obs) * unit, 0.0).reshape(-1)
-        d_pose = np.diff(pose, axis=0)
-        smooth = np.concatenate([(d_pose[:, :3] / rot_unit).reshape(-1),
-                                 (d_pose[:, 3:] / (config.smooth_t_mm / 1000)).reshape(-1),
-                                 (np.diff(b, axis=0) / config.smooth_b).reshape(-1)])  # fmt: skip
-        return np.concatenate([reproj, (b / config.prior_b).reshape(-1), s, smooth])
-
-    x0 = np.zeros(n_frames * per + q)
+    pb = take_problem(cameras, observed, template, vertices, config, weights, shape, bias)
+    n_cams, n_frames, n_points = pb.seen.shape
+    q = len(pb.basis)
+    x0 = np.zeros(pb.n_x)
     if init_pose is not None:
-        x0[: n_frames * per].reshape(n_frames, per)[:, :6] = init_pose  # broadcasts (6,)
-    sparsity = _sparsity(len(names), n_frames, n_points, q)
+        x0[: n_frames * pb.PER].reshape(n_frames, pb.PER)[:, :6] = init_pose  # broadcasts (6,)
     lower = np.full_like(x0, -np.inf)
-    lower[n_frames * per :] = -SHAPE_BOUND
-    n_reproj = len(names) * n_frames * n_points * 2
+    lower[n_frames * pb.PER :] = -SHAPE_BOUND
+    if config.jacobian == "analytic":
+        jac = {"jac": pb.jacobian}
+    else:  # finite differences over the sparsity pattern (the measured baseline)
+        jac = {"jac": config.jacobian, "jac_sparsity": _sparsity(n_cams, n_frames, n_points, q)}
 
     def solve(x_start: np.ndarray, loss: str, nfev: int):
-        return least_squares(residuals, x_start, jac_sparsity=sparsity, loss=loss,
-                             bounds=(lower, -lower), f_scale=config.huber_px, max_nfev=nfev,
-                             x_scale=config.x_scale, method="trf", tr_solver="lsmr",
-                             tr_options={"atol": config.lsmr_tol, "btol": config.lsmr_tol})
+        return least_squares(pb.residuals, x_start, loss=loss, bounds=(lower, -lower),
+                             f_scale=config.huber_px, max_nfev=nfev, x_scale=config.x_scale,
+                             method="trf", tr_solver="lsmr",
+                             tr_options={"atol": config.lsmr_tol, "btol": config.lsmr_tol},
+                             **jac)  # fmt: skip
     # Robust first; then the points it found to be outliers drop out, and plain least squares
     # converges in a few quadratic steps where the Huber loss alone crawls.
     sol = solve(x0, "huber", config.robust_nfev)
-    err = np.linalg.norm(residuals(sol.x)[:n_reproj].reshape(len(names), n_frames, n_points, 2),
-                         axis=-1)  # fmt: skip
-    seen &= err <= config.outlier_px
+    err = np.linalg.norm(pb.residuals(sol.x)[: pb.n_reproj].reshape(*pb.seen.shape, 2), axis=-1)
+    pb.seen &= err <= config.outlier_px
     sol = solve(sol.x, "linear", config.max_nfev)
-    pose, b, s = unpack(sol.x)
-    r = residuals(sol.x)[:n_reproj].reshape(
-        len(names), n_frames, n_points, 2) / unit  # fmt: skip
+    pose, b, s = pb.unpack(sol.x)
+    r = pb.residuals(sol.x)[: pb.n_reproj].reshape(*pb.seen.shape, 2) / pb.unit
     sq = (r**2).sum(-1)
-    count = seen.sum(axis=(0, 2))
+    count = pb.seen.sum(axis=(0, 2))
     with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(np.where(seen, sq, 0.0).sum(axis=(0, 2)) / count)
+        rms = np.sqrt(np.where(pb.seen, sq, 0.0).sum(axis=(0, 2)) / count)
     rms[count == 0] = np.nan
     s = s.copy() if shape is None else np.asarray(shape, np.float64).copy()
     return FitResult(pose.copy(), b.copy(), s, rms, float(sol.cost), int(sol.nfev))
-
 
 
 def _sparsity(n_cams: int, n_frames: int, n_points: int, q: int):
