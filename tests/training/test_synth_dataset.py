@@ -140,3 +140,37 @@ def test_style_statistics_table(tiny, capsys) -> None:
         assert row["head_energy"] >= 0 and 0 <= row["smile"] <= 1
     assert main([str(root)]) == 0
     assert "head_energy" in capsys.readouterr().out
+
+
+def test_a_resumed_writer_keeps_only_whole_takes_it_was_told_of(tmp_path) -> None:
+    """``DatasetWriter(kept=...)``: the kept takes' files are checked, anything else is refused."""
+    from training.data.dataset import DatasetWriter
+    from training.head.build import default_camera
+
+    meta = {"size": 8, "mouth_shape": [4, 4], "eyes_shape": [2, 4]}
+    cams, plates = {"cam1": default_camera(8)}, {"cam1": np.zeros((8, 8, 3), np.uint8)}
+    root = tmp_path / "ds"
+
+    def write_take(writer, name, n=3):
+        tw = writer.begin_take(name, n)
+        z = np.zeros((n, 6), np.float32)
+        tw.write_params(pose=z, b=z, w=np.zeros((n, 0)), gaze=np.zeros((n, 2)),
+                        visemes=np.zeros(n, np.int64), sentences=["hi"], phonemes=[])
+        tw.flush()
+
+    write_take(DatasetWriter(root, meta, cams, plates), "take1")
+    (root / "cameras.json").unlink()  # what a resuming stage deletes first
+    shutil.rmtree(root / "backgrounds")
+    with pytest.raises(DatasetError, match="not empty"):
+        DatasetWriter(root, meta, cams, plates)  # not told of take1
+    writer = DatasetWriter(root, meta, cams, plates, kept=("take1",))
+    writer.adopt_take("take1", 3)
+    write_take(writer, "take2")
+    manifest = writer.finish()
+    assert [t["name"] for t in manifest["takes"]] == ["take1", "take2"]
+    assert "takes/take1/mouth.npy" in manifest["files"]
+    with pytest.raises(DatasetError, match="has 3 frames, the take has 4; delete"):
+        writer.adopt_take("take1", 4)
+    (root / "takes" / "take2" / "eyes.npy").unlink()
+    with pytest.raises(DatasetError, match="take2/eyes.npy is missing; delete"):
+        writer.adopt_take("take2", 3)
