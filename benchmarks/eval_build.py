@@ -80,6 +80,7 @@ def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
     from training.configs import RendererTrainConfig, config_from_dict
     from training.data.dataset import CaptureDataset
     from training.evaluate.render_eval import evaluate_set
+    from training.renderer_artifacts import validation_loader
     from training.train_renderer import load_renderer, split_pairs
 
     ds = CaptureDataset(work / "dataset")
@@ -87,11 +88,7 @@ def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
     _, val = split_pairs(work / "pairs", ds, config_from_dict(RendererTrainConfig,
                                                              meta["config"]))  # fmt: skip
 
-    def load(rows):
-        iorig, frames, plates = val.get(rows)
-        return iorig, frames, plates, val.true_masks(rows)
-
-    return evaluate_set({"ours": model}, load, len(val))
+    return evaluate_set({"ours": model}, validation_loader(val), len(val))
 
 
 def default_figures(artifacts: Path) -> dict[str, Any]:

@@ -36,10 +36,18 @@ LABELS = {"raster": "raw raster + binary mask", "ours": "ours (alpha/beta/gamma 
           "no-mask-reg": "ablation: no E_pri, E_bin", "direct": "ablation: no beta weighting"}
 
 
-def _loaders(val: RenderPairs, held: dict[str, np.ndarray]):
+def validation_loader(val: RenderPairs):
+    """``render_eval``'s loader of validation pairs: I_orig, captured, plates and true masks."""
+
     def load_val(rows):
         iorig, frames, plates = val.get(rows)
         return iorig, frames, plates, val.true_masks(rows)
+
+    return load_val
+
+
+def _loaders(val: RenderPairs, held: dict[str, np.ndarray]):
+    load_val = validation_loader(val)
 
     def load_held(rows):
         plates = np.broadcast_to(held["plate"], (len(rows), *held["plate"].shape))

@@ -102,8 +102,9 @@ def test_undistort_inverts_opencv_distortion() -> None:
 @pytest.mark.parametrize("known_shape", [False, True])
 def test_the_analytic_jacobian_is_the_residuals_derivative(problem, head, known_shape) -> None:
     """Against central differences, with weights, unseen points, the bias model and a frame at
-    rotation zero; and nothing outside the finite-difference sparsity pattern."""
-    from training.capture.fit import _sparsity, take_problem
+    rotation zero; and nothing, analytic or numeric, outside the sparsity pattern."""
+    from training.capture.fit import take_problem
+    from training.capture.fit_jacobian import sparsity
 
     cams, _, _, idx = problem
     rng = np.random.default_rng(3)
@@ -124,8 +125,9 @@ def test_the_analytic_jacobian_is_the_residuals_derivative(problem, head, known_
                         for e in np.eye(pb.n_x)], axis=1)  # fmt: skip
     assert jac.shape == numeric.shape
     assert np.abs(jac - numeric).max() < 1e-6 * np.abs(numeric).max()
-    pattern = _sparsity(len(cams), n_frames, n_points, len(pb.basis)).toarray() != 0
+    pattern = sparsity(pb).toarray() != 0
     assert not jac[~pattern].any()
+    assert not numeric[~pattern].any()  # the finite-difference baseline's pattern is complete
     assert np.abs(jac[pb.n_reproj :]).max() > 0  # the prior and smoothness rows are there
 
 

@@ -28,11 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
 
 from avatar_runtime.render.camera import PinholeCamera
 from avatar_runtime.render.head import HeadModel
-from training.capture.fit_jacobian import GROUPS, take_jacobian
+from training.capture.fit_jacobian import GROUPS, sparsity, take_jacobian
 
 #: Reprojection errors are measured in pixels of an image this wide.
 REFERENCE_WIDTH = 256.0
@@ -152,7 +151,7 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
 class TakeProblem:
     """The least-squares problem of one take (module docstring): the unknowns ``x`` are per
     frame ``(r, t, b)`` (12 values, frame-major) then ``s``; ``residuals`` and its sparse
-    ``jacobian`` (analytic: ``fit_jacobian``) in the row order of ``_sparsity``."""
+    ``jacobian`` (analytic: ``fit_jacobian``, whose ``sparsity`` is its pattern)."""
 
     config: FitConfig
     n_frames: int
@@ -265,8 +264,7 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
             landmark vertices and their blendshapes.
     """
     pb = take_problem(cameras, observed, template, vertices, config, weights, shape, bias)
-    n_cams, n_frames, n_points = pb.seen.shape
-    q = len(pb.basis)
+    n_frames = pb.n_frames
     x0 = np.zeros(pb.n_x)
     if init_pose is not None:
         x0[: n_frames * pb.PER].reshape(n_frames, pb.PER)[:, :6] = init_pose  # broadcasts (6,)
@@ -275,7 +273,7 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     if config.jacobian == "analytic":
         jac = {"jac": pb.jacobian}
     else:  # finite differences over the sparsity pattern (the measured baseline)
-        jac = {"jac": config.jacobian, "jac_sparsity": _sparsity(n_cams, n_frames, n_points, q)}
+        jac = {"jac": config.jacobian, "jac_sparsity": sparsity(pb)}
 
     def solve(x_start: np.ndarray, loss: str, nfev: int):
         return least_squares(pb.residuals, x_start, loss=loss, bounds=(lower, -lower),
@@ -298,42 +296,3 @@ def fit_take(cameras: dict[str, PinholeCamera], observed: dict[str, np.ndarray],
     rms[count == 0] = np.nan
     s = s.copy() if shape is None else np.asarray(shape, np.float64).copy()
     return FitResult(pose.copy(), b.copy(), s, rms, float(sol.cost), int(sol.nfev))
-
-
-def _sparsity(n_cams: int, n_frames: int, n_points: int, q: int):
-    """Which unknowns each residual depends on (for the finite-difference Jacobian), built as
-    COO arrays: the reprojection rows of frame t touch its 12 unknowns and the q shape ones;
-    each prior row one unknown; each smoothness row the same unknown in frames t and t + 1."""
-    per = 12
-    n_x = n_frames * per + q
-    block = n_points * 2
-    n_reproj = n_cams * n_frames * block
-    rows, cols = [], []
-    frame_of_row = np.tile(np.repeat(np.arange(n_frames), block), n_cams)  # (n_reproj,)
-    r = np.arange(n_reproj)
-    for k in range(per):
-        rows.append(r)
-        cols.append(frame_of_row * per + k)
-    for k in range(q):
-        rows.append(r)
-        cols.append(np.full(n_reproj, n_frames * per + k))
-    r0 = n_reproj
-    b_rows = r0 + np.arange(n_frames * 6)
-    rows.append(b_rows)
-    cols.append((np.arange(n_frames)[:, None] * per + 6 + np.arange(6)[None]).reshape(-1))
-    r0 += n_frames * 6
-    rows.append(r0 + np.arange(q))
-    cols.append(n_frames * per + np.arange(q))
-    r0 += q
-    t = np.arange(n_frames - 1)
-    for group in (range(0, 3), range(3, 6), range(6, 12)):  # rotation, translation, b
-        ks = np.asarray(group)
-        idx = (t[:, None] * per + ks[None]).reshape(-1)
-        rr = r0 + np.arange(len(idx))
-        rows += [rr, rr]
-        cols += [idx, idx + per]
-        r0 += len(idx)
-    n_rows = r0
-    rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
-    return coo_matrix((np.ones(len(rows_a), np.int8), (rows_a, cols_a)),
-                      shape=(n_rows, n_x)).tocsr()

@@ -100,3 +100,12 @@ def _structure(pb: TakeProblem) -> tuple[np.ndarray, np.ndarray]:
     indptr = np.concatenate([[0], np.cumsum(counts)])
     pb.jacobian_structure = (key, (indices, indptr))
     return indices, indptr
+
+
+def sparsity(pb: TakeProblem) -> csr_matrix:
+    """Which unknowns each residual depends on (ones where the Jacobian may be nonzero): the
+    pattern ``least_squares`` colours for its finite-difference Jacobian (``FitConfig.jacobian``
+    other than ``analytic``)."""
+    indices, indptr = _structure(pb)
+    return csr_matrix((np.ones(len(indices), np.int8), indices, indptr),
+                      shape=(len(indptr) - 1, pb.n_x))
