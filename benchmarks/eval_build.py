@@ -60,6 +60,7 @@ def named_presets(work: Path, models, params, truth: Path) -> tuple[dict[str, np
 
 
 def animation_figures(work: Path, truth: Path) -> dict[str, Any]:
+    from exporters.capture_build import training_params
     from training.animation_infer import load_animation_models
     from training.data.dataset import CaptureDataset
     from training.evaluate.animation_eval import LipGeometry, evaluate_animation
@@ -68,12 +69,17 @@ def animation_figures(work: Path, truth: Path) -> dict[str, Any]:
 
     params = load_params(work / "face" / "params.npz")
     models, _ = load_animation_models(work / "animation")
-    presets, naming = named_presets(work, models, params, truth)
+    # the presets are clusters of every training window, the speech takes' too
+    trained = training_params(work)
+    presets, naming = named_presets(work, models, trained, truth)
     head = CaptureDataset(work / "dataset").head()[0]
     geometry = LipGeometry(head, load_face_model(work / "face", "mouth")[0],
                            load_face_model(work / "face", "eyes")[0])  # fmt: skip
     result = evaluate_animation(truth, params, models, None, geometry, presets)
-    return {**result, "preset_names": naming}
+    seconds = {"takes": sum(len(x) for x in params.x.values()) / params.fps,
+               "speech takes": sum(len(x) for k, x in trained.x.items()
+                                   if k not in params.x) / params.fps}  # fmt: skip
+    return {**result, "preset_names": naming, "trained_on_s": seconds}
 
 
 def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
@@ -147,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     default = default_figures(args.artifacts)
     print(table(build, default))
     print(f"\npresets named by their clusters' hidden styles: {build['preset_names']}")
+    print("the animation model trained on (s): " + ", ".join(
+        f"{k} {v:.0f}" for k, v in build["trained_on_s"].items()))
     print("not like the default's: no no-style ablation (avatar build trains none); the "
           "build's masks are estimated by plate difference, the default's are the synthetic "
           f"truth. {time.perf_counter() - t0:.0f} s")

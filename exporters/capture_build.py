@@ -8,13 +8,18 @@ checkpoints, the fit from its per-take cache, the landmarks from theirs):
    of every take, where its cache is missing or stale;
 2. ``dataset``: fit, visemes, textures and frames (``training.capture.dataset_stage``);
 3. ``face``: the mouth and eye VAEs, then their artifacts and the per-frame face parameters;
-4. ``animation``: priors, style encoder, animation net and 2D style VAE, then the presets
-   (k-means clusters of the training windows, named ``style-1`` ... : a real capture has no
-   style labels);
-5. ``renderer``: I_orig of every frame and camera, then the neural renderer;
-6. ``export``: every model to ONNX with parity checks, the bundle written, with the most frontal
+4. ``renderer``: I_orig of every frame and camera, then the neural renderer (it reads the
+   dataset and the face model only, so it runs before the animation stage: a build that is
+   given more speech later redoes only what follows);
+5. ``speech``: the capture's speech takes, if it has any, fitted, cropped and encoded by the
+   face model into more training takes for the animation model
+   (``training.capture.speech_stage``);
+6. ``animation``: priors, style encoder, animation net and 2D style VAE on the takes and the
+   speech takes, then the presets (k-means clusters of the training windows, named
+   ``style-1`` ... : a real capture has no style labels);
+7. ``export``: every model to ONNX with parity checks, the bundle written, with the most frontal
    capture camera as the serving camera and its clean plate as the background;
-7. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
+8. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
 
 The work folder (default ``<out>.build``) keeps what the stages make; the bundle is the only
 thing written to ``--out``. Configs (``BUILD_CONFIGS``): ``tiny`` for tests, ``cpu`` for an
@@ -32,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-STAGES = ("capture", "dataset", "face", "animation", "renderer", "export", "proof")
+STAGES = ("capture", "dataset", "face", "renderer", "speech", "animation", "export", "proof")
 STATE = "state.json"
 
 
@@ -118,6 +123,7 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     steps = {"capture": lambda: _capture(capture, detector),
              "dataset": lambda: _dataset(capture, work, cfg, detector, progress),
              "face": lambda: _face(work, cfg, progress),
+             "speech": lambda: _speech(capture, work, cfg, detector, progress),
              "animation": lambda: _animation(work, cfg, progress),
              "renderer": lambda: _renderer(work, cfg, progress),
              "export": lambda: _export(work, out, name, cfg),
@@ -191,6 +197,32 @@ def _face(work: Path, cfg: BuildConfig, progress: bool):
     return {f"{r}_l1": round(m["l1"], 4) for r, m in results.items()}
 
 
+def _speech(capture: Path, work: Path, cfg: BuildConfig, detector, progress: bool):
+    from training.capture.speech_stage import speech_params
+
+    bar = _bar("speech", progress)
+
+    def report(frac: float) -> None:
+        bar.n = int(1000 * frac)
+        bar.refresh()
+
+    try:
+        return speech_params(capture, work, keyframe_every=cfg.keyframe_every, detector=detector,
+                             progress=report)  # fmt: skip
+    finally:
+        bar.close()
+
+
+def training_params(work: Path):
+    """The animation model's training parameters: the takes' (``face/params.npz``) and the
+    speech takes' (``speech/params.npz``, where the capture has any)."""
+    from training.face_params import load_params, merge_params
+
+    params = load_params(work / "face" / "params.npz")
+    speech = work / "speech" / "params.npz"
+    return merge_params(params, load_params(speech)) if speech.is_file() else params
+
+
 def _animation(work: Path, cfg: BuildConfig, progress: bool):
     import torch
 
@@ -199,7 +231,6 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     from training.checkpoints import save_checkpoint
     from training.configs import animation_preset
     from training.evaluate.face_eval import half_rounded
-    from training.face_params import load_params
     from training.style_presets import (
         apply_strength,
         find_presets,
@@ -208,7 +239,7 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     )
     from training.train_animation import train_animation
 
-    params = load_params(work / "face" / "params.npz")
+    params = training_params(work)
     train_animation(params, work / "animation-run", animation_preset(cfg.animation),
                     progress=progress)  # fmt: skip
     models, meta = load_animation_models(work / "animation-run")

@@ -175,8 +175,9 @@ def _synth(args: argparse.Namespace) -> int:
     config = get_config(args.config, **overrides)
     if args.actor is not None:
         return _synth_capture(args, config)
-    if args.truth:
-        raise AvatarError("--truth goes with --actor (a capture folder's truth)")
+    if args.truth or args.speech_takes or args.append:
+        raise AvatarError("--truth, --speech-takes and --append go with --actor (a capture "
+                          "folder)")
     manifest = build_dataset(config, args.out, progress=not args.no_progress)
     frames = sum(t["n_frames"] for t in manifest["takes"])
     print(f"dataset {config.name!r}: {len(manifest['takes'])} takes, {frames} frames, "
@@ -192,7 +193,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _synth_capture(args: argparse.Namespace, config) -> int:
-    from training.capture.synth import synth_capture
+    from training.capture.synth import synth_capture, synth_speech
 
     actor = None if args.actor == "default" else args.actor
     if actor is not None and (not actor.isdigit()):
@@ -200,17 +201,32 @@ def _synth_capture(args: argparse.Namespace, config) -> int:
     actor = None if actor is None else int(actor)
     if args.pictures:
         raise AvatarError("--pictures is for the dataset; a capture folder's frames are videos")
+    if args.speech_takes < 0 or args.speech_frames < 25:
+        raise AvatarError(f"--speech-takes must be >= 0 and --speech-frames >= 25 (one second), "
+                          f"got {args.speech_takes} and {args.speech_frames}")
+    if args.append and not args.speech_takes:
+        raise AvatarError("--append adds speech takes: give --speech-takes N")
     try:
-        summary = synth_capture(config, actor, args.out, truth=args.truth,
-                                progress=not args.no_progress)  # fmt: skip
-    except FileExistsError as exc:
+        if not args.append:
+            summary = synth_capture(config, actor, args.out, truth=args.truth,
+                                    progress=not args.no_progress)  # fmt: skip
+            frames = sum(t["n_frames"] for t in summary["takes"])
+            ident = summary["identity"]["names"]
+            who = ("the default actor" if actor is None else
+                   f"actor {actor} ({ident['skin']}, {ident['iris']} eyes, {ident['hair']} hair)")
+            print(f"capture of {who}: {len(summary['takes'])} takes, {frames} frames, in "
+                  f"{summary['build_seconds']} s -> {summary['capture']} "
+                  f"(truth: {summary['truth']})")  # fmt: skip
+        if args.speech_takes:
+            takes = (args.speech_frames,) * args.speech_takes
+            speech = synth_speech(config, actor, args.out, takes,
+                                  tuple(args.speech_camera or ("cam1",)), truth=args.truth,
+                                  progress=not args.no_progress)  # fmt: skip
+            print(f"{args.speech_takes} speech takes of {args.speech_frames} frames from "
+                  f"{', '.join(speech['cameras'])}, in {speech['build_seconds']} s -> "
+                  f"{speech['capture']}/speech")  # fmt: skip
+    except (FileExistsError, FileNotFoundError, ValueError) as exc:
         raise AvatarError(str(exc)) from None
-    frames = sum(t["n_frames"] for t in summary["takes"])
-    ident = summary["identity"]["names"]
-    who = ("the default actor" if actor is None else
-           f"actor {actor} ({ident['skin']}, {ident['iris']} eyes, {ident['hair']} hair)")
-    print(f"capture of {who}: {len(summary['takes'])} takes, {frames} frames, in "
-          f"{summary['build_seconds']} s -> {summary['capture']} (truth: {summary['truth']})")
     return 0
 
 
@@ -384,6 +400,16 @@ def register(sub) -> None:
                         "docs/capture.md) instead of a dataset: one drawn from SEED, or the "
                         "default actor (what avatars/default is built from)")
     p.add_argument("--truth", help="with --actor: where its truth goes (default OUT.truth)")
+    p.add_argument("--speech-takes", type=int, default=0, metavar="N",
+                   help="with --actor: also N speech takes (more speech for the animation "
+                        "model, filmed by --speech-camera alone; default 0)")
+    p.add_argument("--speech-frames", type=int, default=1600,
+                   help="frames per speech take (default 1600)")
+    p.add_argument("--speech-camera", action="append", metavar="CAM",
+                   help="a camera that films the speech takes (repeatable; default cam1, the "
+                        "front)")
+    p.add_argument("--append", action="store_true",
+                   help="with --speech-takes: add them to the existing capture OUT")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_synth)
     p = sub.add_parser("train-face", help="train the mouth and eye VAEs (resumes a run)")

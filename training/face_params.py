@@ -53,23 +53,28 @@ class FaceParams:
 
 
 @torch.no_grad()
+def encode_frames(models: dict[str, FaceVAE], mouth: np.ndarray, eyes: np.ndarray,
+                  b: np.ndarray, pose: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(T, 518) float32 of T frames: both regions' encoder means of the (T, h, w, 3) uint8
+    crops with b, and the pose."""
+    n = len(pose)
+    x = np.zeros((n, N_PARAMS), dtype=np.float32)
+    x[:, POSE] = pose
+    for region, part, src in (("mouth", Z_MOUTH, mouth), ("eyes", Z_EYES, eyes)):
+        model = models[region].eval()
+        for i in range(0, n, _CHUNK):
+            j = min(i + _CHUNK, n)
+            tex = working_tex(src[i:j], model.shape).float().div_(255.0)
+            mu, _ = model.encode(tex, torch.from_numpy(np.array(b[i:j])).float())
+            x[i:j, part] = mu.numpy()
+    return x
+
+
 def encode_takes(ds: CaptureDataset, models: dict[str, FaceVAE]) -> dict[str, np.ndarray]:
     """Take -> (T, 518) float32: both regions' encoder means and the pose of every frame."""
-    out = {}
-    for take in ds.takes():
-        x = np.zeros((take.n_frames, N_PARAMS), dtype=np.float32)
-        x[:, POSE] = take.pose
-        for region, part in (("mouth", Z_MOUTH), ("eyes", Z_EYES)):
-            model = models[region].eval()
-            src = region_array(take, region)
-            for i in range(0, take.n_frames, _CHUNK):
-                j = min(i + _CHUNK, take.n_frames)
-                tex = working_tex(src[i:j], model.shape).float().div_(255.0)
-                b = torch.from_numpy(np.array(take.b[i:j])).float()
-                mu, _ = model.encode(tex, b)
-                x[i:j, part] = mu.numpy()
-        out[take.name] = x
-    return out
+    return {take.name: encode_frames(models, region_array(take, "mouth"),
+                                     region_array(take, "eyes"), take.b, take.pose)
+            for take in ds.takes()}  # fmt: skip
 
 
 def write_params(path: str | Path, ds: CaptureDataset, x: dict[str, np.ndarray]) -> Path:
@@ -87,6 +92,27 @@ def write_params(path: str | Path, ds: CaptureDataset, x: dict[str, np.ndarray])
             raise ValueError(f"take {name}: parameters are {values.shape}, expected (T, 518)")
         arrays[f"x.{name}"] = values.astype(np.float16)
         arrays[f"visemes.{name}"] = ds.take(name).visemes.astype(np.uint8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def write_extra_params(path: str | Path, x: dict[str, np.ndarray],
+                       visemes: dict[str, np.ndarray], fps: int, data_hash: str) -> Path:
+    """Store more training takes (no validation frames) in ``write_params``' format: what
+    ``merge_params`` adds to a dataset's parameters."""
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(f"{FORMAT}/{FORMAT_VERSION}"), "takes": np.array(list(x)),
+        "validation_take": np.array(""), "validation_frames": np.array(0),
+        "fps": np.array(fps), "data_hash": np.array(data_hash),
+    }  # fmt: skip
+    for name, values in x.items():
+        if values.shape[1:] != (N_PARAMS,) or len(visemes[name]) != len(values):
+            raise ValueError(f"take {name}: parameters {values.shape} and "
+                             f"{len(visemes[name])} visemes, expected (T, 518) and T")
+        arrays[f"x.{name}"] = values.astype(np.float16)
+        arrays[f"visemes.{name}"] = visemes[name].astype(np.uint8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **arrays)

@@ -22,8 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from training.data.face_frames import working_tex
-from training.face_params import FORMAT, FORMAT_VERSION, N_PARAMS, POSE, Z_EYES, Z_MOUTH
+from training.face_params import N_PARAMS, encode_frames, write_extra_params
 
 _CHUNK = 128
 
@@ -57,15 +56,11 @@ def perform_params(face: str | Path, frames: tuple[int, ...], seed: int, *, fps:
                             force_style=None if force_styles is None else force_styles[k],
                             style_values=style_values)
         x = np.zeros((n, N_PARAMS), np.float32)
-        x[:, POSE] = perf.pose
         for i in range(0, n, _CHUNK):
             j = min(i + _CHUNK, n)
             mouth, eyes = painter.paint_batch(perf.w[i:j], perf.gaze[i:j])
-            b = torch.from_numpy(np.asarray(perf.b[i:j], np.float32))
-            for region, part, tex in (("mouth", Z_MOUTH, mouth), ("eyes", Z_EYES, eyes)):
-                model = models[region]
-                small = working_tex(tex[..., :3], model.shape).float().div_(255.0)
-                x[i:j, part] = model.encode(small, b)[0].numpy()
+            x[i:j] = encode_frames(models, mouth[..., :3], eyes[..., :3],
+                                   np.asarray(perf.b[i:j], np.float32), perf.pose[i:j])
             bar.update(j - i)
         xs[f"perf{k + 1}"], vis[f"perf{k + 1}"] = x, perf.visemes.astype(np.int64)
     bar.close()
@@ -79,15 +74,4 @@ def write_performances(path: str | Path, face: str | Path, frames: tuple[int, ..
     x, vis = perform_params(face, frames, seed, fps=fps, progress=progress)
     weights = b"".join((face / f"{r}.safetensors").read_bytes() for r in ("mouth", "eyes"))
     tag = f"{hashlib.sha256(weights).hexdigest()}:{seed}:{list(frames)}:{fps}"
-    arrays: dict[str, np.ndarray] = {
-        "format": np.array(f"{FORMAT}/{FORMAT_VERSION}"), "takes": np.array(list(x)),
-        "validation_take": np.array(""), "validation_frames": np.array(0),
-        "fps": np.array(fps), "data_hash": np.array(hashlib.sha256(tag.encode()).hexdigest()),
-    }
-    for name in x:
-        arrays[f"x.{name}"] = x[name].astype(np.float16)
-        arrays[f"visemes.{name}"] = vis[name].astype(np.uint8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **arrays)
-    return path
+    return write_extra_params(path, x, vis, fps, hashlib.sha256(tag.encode()).hexdigest())

@@ -10,13 +10,22 @@ import pytest
 
 from avatar_runtime.cli import main as avatar
 
+SPEECH_FRAMES = 100
+
 
 @pytest.fixture(scope="module")
 def built(shoot, tmp_path_factory):
-    """The tiny shoot of actor 1, copied (the build caches landmarks in it), built to a bundle."""
+    """The tiny shoot of actor 1, copied (the build caches landmarks in it) with one speech take
+    of the front camera added, built to a bundle."""
+    from training.capture.synth import synth_speech
+    from training.data.build import get_config
+    from training.head.identity import DEV_ACTOR
+
     capture, truth, _ = shoot
     root = tmp_path_factory.mktemp("build")
     shutil.copytree(capture, root / "capture")
+    synth_speech(get_config("tiny"), DEV_ACTOR, root / "capture", (SPEECH_FRAMES,),
+                 truth=root / "speech.truth", progress=False)  # fmt: skip
     out = root / "avatars" / "actor1"
     assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
                    "--no-progress"]) == 0
@@ -52,11 +61,49 @@ def test_the_build_goes_through_every_stage_from_the_capture_alone(built):
     assert not np.array_equal(head.vertices, build_head()[0].vertices)
 
 
+def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monkeypatch):
+    """The speech stage encodes the speech take with the build's face model; the animation
+    model trains on both; a rerun keeps the encoded take, a changed input redoes it."""
+    from exporters.capture_build import BUILD_CONFIGS, training_params
+    from training.capture import dataset_stage
+    from training.capture.face_mesh import MediaPipeDetector
+    from training.capture.speech_stage import speech_params
+    from training.face_params import load_params
+
+    root, out, _ = built
+    work = out.with_name("actor1.build")
+    state = json.loads((work / "state.json").read_text())["done"]
+    assert state["speech"]["takes"] == 1 and state["speech"]["frames"] == SPEECH_FRAMES
+    speech = load_params(work / "speech" / "params.npz")
+    assert list(speech.x) == ["speech1"] and speech.x["speech1"].shape == (SPEECH_FRAMES, 518)
+    assert np.isfinite(speech.x["speech1"]).all() and speech.x["speech1"][:, :512].std() > 0.1
+    assert (speech.visemes["speech1"] > 0).mean() > 0.3  # it speaks
+    trained = training_params(work)
+    assert set(trained.x) == {"take1", "speech1"} and trained.validation[0] == "take1"
+    meta = json.loads((work / "animation-run" / "animation.json").read_text())
+    assert meta["data_hash"] == trained.data_hash
+
+    def no_crops(*a, **k):
+        raise AssertionError("the encoded speech take was redone")
+
+    monkeypatch.setattr(dataset_stage.Crops, "frame", no_crops)
+    every = BUILD_CONFIGS["tiny"].keyframe_every
+    again = speech_params(root / "capture", work, keyframe_every=every,
+                          detector=MediaPipeDetector())  # fmt: skip
+    assert again == {k: v for k, v in state["speech"].items() if k != "seconds"}
+    assert np.array_equal(load_params(work / "speech" / "params.npz").x["speech1"],
+                          speech.x["speech1"])  # fmt: skip
+    with pytest.raises(AssertionError, match="was redone"):  # another keyframe spacing
+        speech_params(root / "capture", work, keyframe_every=every + 1,
+                      detector=MediaPipeDetector())  # fmt: skip
+    assert not (work / "speech" / "params.npz").exists()  # no stale file is left to train on
+
+
 def test_a_finished_build_resumes_without_redoing_a_stage(built, capsys):
     root, out, _ = built
     assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
                    "--no-progress"]) == 0
-    assert capsys.readouterr().out.count("done earlier") == 7
+    assert capsys.readouterr().out.count("done earlier") == 8
 
 
 def test_a_build_of_another_config_in_the_same_work_folder_is_refused(built, capsys):

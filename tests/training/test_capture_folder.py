@@ -162,3 +162,41 @@ def test_a_bad_actor_is_refused(tmp_path, bad, capsys) -> None:
     assert main(["synth", "--config", "tiny", "--actor", bad, "--out", str(tmp_path / "x")]) != 0
     assert "a seed >= 0 or 'default'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_speech_takes_are_filmed_by_some_cameras_and_their_truth_kept_apart(shoot, tmp_path,
+                                                                            capsys) -> None:
+    """``avatar synth --speech-takes N --append``: more speech, filmed by the front camera
+    alone, beside the takes; the reader takes it, and refuses a bad one by name."""
+    from training.cli import main
+
+    d, truth = _copy(shoot, tmp_path), tmp_path / "truth"
+    args = ["synth", "--config", "tiny", "--actor", str(DEV_ACTOR), "--out", str(d), "--truth",
+            str(truth), "--speech-takes", "1", "--speech-frames", "100", "--append",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    folder = CaptureFolder(d)
+    assert list(folder.takes) == ["take1"] and list(folder.speech) == ["speech1"]
+    speech = folder.speech["speech1"]
+    assert speech.cameras == ["cam1"] and speech.n_frames == 100
+    assert speech.transcript and speech.transcript != folder.takes["take1"].transcript
+    assert speech.frames("cam1").std() > 10
+    assert (truth / "speech" / "speech1" / "params.npz").is_file()
+    assert (truth / HIDDEN_DIR / "speech1.npz").is_file()
+    assert not list((truth / "speech").rglob("*.npy"))  # no texture arrays
+    assert main(args) != 0  # once only
+    assert "speech is not empty" in capsys.readouterr().err
+    assert main([*args[:4], "default", *args[5:]]) != 0
+    assert "is not default's capture" in capsys.readouterr().err
+
+    shutil.copy(speech.root / "cam1.mp4", speech.root / "cam9.mp4")
+    with pytest.raises(CaptureError, match="cam9.*does not calibrate"):
+        CaptureFolder(d)
+    (speech.root / "cam9.mp4").unlink()
+    (speech.root / "cam1.mp4").rename(tmp_path / "cam1.mp4")
+    with pytest.raises(CaptureError, match="speech1 has no video"):
+        CaptureFolder(d)
+    (tmp_path / "cam1.mp4").rename(speech.root / "cam1.mp4")
+    speech.root.rename(speech.root.with_name("take1"))
+    with pytest.raises(CaptureError, match="have the names of takes"):
+        CaptureFolder(d)

@@ -72,7 +72,7 @@ def check_capture(folder: CaptureFolder) -> None:
         memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
         return
-    for take in folder.takes.values():
+    for take in [*folder.takes.values(), *folder.speech.values()]:
         need = sum(v.size[0] * v.size[1] * 3 * v.n_frames for v in take.videos.values())
         if need > MEMORY_SHARE * memory:
             raise CaptureError(f"{take.root}: its videos decode to {need / 2**30:.1f} GiB, more "
@@ -142,12 +142,14 @@ def load_fit(path: Path) -> FitResult:
 def fit_capture_take(folder: CaptureFolder, take: CaptureTake, frames: dict[str, np.ndarray],
                      detector: Detector, template, shape: np.ndarray | None,
                      cache: Path) -> FitResult:  # fmt: skip
-    """The fit of one take (module docstring, steps 1-2), from ``cache`` when it holds it."""
+    """The fit of one take (module docstring, steps 1-2) from the cameras that filmed it, from
+    ``cache`` when it holds it."""
     if cache.is_file():
         return load_fit(cache)
     lm, vertices, weights = load_correspondence(SCHEME)
     observed = {}
-    for name, cal in folder.calibration.cameras.items():
+    for name in take.cameras:
+        cal = folder.calibration.cameras[name]
         found = cached_landmarks(take.root, name, lambda n=name: frames[n], detector,
                                  take.n_frames, tuple(cal.image_size))  # fmt: skip
         if found.scheme != SCHEME:
@@ -160,7 +162,8 @@ def fit_capture_take(folder: CaptureFolder, take: CaptureTake, frames: dict[str,
         raise CaptureError(f"{take.root}: the detector found no face in any frame of any camera",
                            take.root)  # fmt: skip
     init = np.zeros(6)  # facing the rig at the world origin (docs/capture.md)
-    fit = fit_take(folder.cameras, observed, template, vertices, weights=weights, init_pose=init,
+    cameras = {name: folder.cameras[name] for name in take.cameras}
+    fit = fit_take(cameras, observed, template, vertices, weights=weights, init_pose=init,
                    shape=shape, bias=load_bias(SCHEME, len(lm)))  # fmt: skip
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(cache.with_suffix(".partial.npz"), pose=fit.pose, b=fit.b, shape=fit.shape,
@@ -170,9 +173,10 @@ def fit_capture_take(folder: CaptureFolder, take: CaptureTake, frames: dict[str,
 
 
 def views_at(folder: CaptureFolder, frames: dict[str, np.ndarray], i: int) -> list[View]:
+    """Frame ``i`` of every camera in ``frames`` (camera -> a take's decoded footage)."""
     cal = folder.calibration.cameras
     return [View(folder.cameras[c], np.asarray(cal[c].dist, np.float64), frames[c][i])
-            for c in folder.cameras]  # fmt: skip
+            for c in frames]  # fmt: skip
 
 
 class Crops:

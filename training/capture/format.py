@@ -10,11 +10,15 @@ Layout (``docs/capture.md`` is the reference)::
                                     .mkv, .webm, .mov, .avi), or <cam>/ holding an image sequence
       takes/<take>/audio.wav        the take's sound (any format PyAV reads: audio.*)
       takes/<take>/transcript.txt   what the take says, UTF-8
+      speech/<take>/...             optional: more speech for the animation model alone, laid
+                                    out as a take but filmed by any of the cameras (one webcam
+                                    will do); its names must differ from the takes'
 
 Cameras follow OpenCV: ``x_cam = R @ X_world + t`` (metres), pixel centres at integer
 coordinates, ``dist`` in OpenCV's order ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])``. Every camera
 of ``cameras.json`` must have a video in every take, and every video a camera; the cameras'
-frame counts must agree (the rig is synchronised). ``CaptureFolder`` checks all of this on
+frame counts must agree (the rig is synchronised); a speech take needs one camera or more.
+``CaptureFolder`` checks all of this on
 open and raises ``CaptureError`` naming the file and field at fault; it decodes nothing but
 the container headers until a take's frames are asked for.
 """
@@ -36,6 +40,7 @@ from avatar_runtime.errors import AvatarError
 from avatar_runtime.render.camera import PinholeCamera
 
 CAPTURE_FILE, CAMERAS_FILE, TAKES_DIR = "capture.json", "cameras.json", "takes"
+SPEECH_DIR = "speech"
 AUDIO_STEM, TRANSCRIPT_FILE, BACKGROUNDS_DIR = "audio", "transcript.txt", "backgrounds"
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".webm", ".mov", ".avi")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -208,6 +213,11 @@ class CaptureTake:
     def n_frames(self) -> int:
         return next(iter(self.videos.values())).n_frames
 
+    @property
+    def cameras(self) -> list[str]:
+        """The cameras that filmed it, in ``cameras.json``'s order (every one, in a take)."""
+        return list(self.videos)
+
     def frames(self, camera: str) -> np.ndarray:
         """(N, H, W, 3) uint8 frames of one camera, decoded whole."""
         path = self.videos[camera].path
@@ -236,6 +246,16 @@ class CaptureFolder:
         if not names:
             raise CaptureError(f"{takes_dir} holds no take directories", takes_dir)
         self.takes: dict[str, CaptureTake] = {n: self._take(takes_dir / n) for n in names}
+        speech_dir = self.root / SPEECH_DIR
+        names = sorted(p.name for p in speech_dir.iterdir() if p.is_dir()) \
+            if speech_dir.is_dir() else []  # fmt: skip
+        self.speech: dict[str, CaptureTake] = {n: self._take(speech_dir / n, every_camera=False)
+                                               for n in names}  # fmt: skip
+        clash = sorted(set(self.speech) & set(self.takes))
+        if clash:
+            raise CaptureError(f"{speech_dir}: speech take(s) {', '.join(clash)} have the names "
+                               "of takes; name them apart (they are trained on side by side)",
+                               speech_dir / clash[0])  # fmt: skip
 
     @property
     def fps(self) -> float:
@@ -255,7 +275,7 @@ class CaptureFolder:
         with Image.open(path) as im:
             return np.asarray(im.convert("RGB"))
 
-    def _take(self, root: Path) -> CaptureTake:
+    def _take(self, root: Path, every_camera: bool = True) -> CaptureTake:
         if not NAME.match(root.name):
             raise CaptureError(f"take name {root.name!r} must be 1-64 of A-Z a-z 0-9 _ . -", root)
         cams = self.calibration.cameras
@@ -272,8 +292,9 @@ class CaptureFolder:
                 raise CaptureError(f"{root} has two videos of camera {stem!r}", entry)
             videos[stem] = probe_video(entry)
         missing = sorted(set(cams) - set(videos))
-        if missing:
+        if missing and (every_camera or not videos):
             raise CaptureError(f"{root} has no video of camera(s) {', '.join(missing)}", root)
+        videos = {n: videos[n] for n in cams if n in videos}
         for name, v in videos.items():
             want = tuple(cams[name].image_size)
             if v.size != want:

@@ -37,6 +37,7 @@ from training.capture.format import (
     BACKGROUNDS_DIR,
     CAMERAS_FILE,
     CAPTURE_FILE,
+    SPEECH_DIR,
     TAKES_DIR,
     TRANSCRIPT_FILE,
     CameraCalibration,
@@ -58,6 +59,8 @@ from training.head.identity import DEFAULT_IDENTITY, Identity
 TAKES = {"tiny": (125,)}
 #: The default actor's random stream (the others use their seed): apart from every seed's.
 DEFAULT_STREAM = 0x64656661
+#: The speech takes' random stream, apart from the takes' (``synth_speech``).
+SPEECH_STREAM = 0x53504348  # "SPCH"
 #: The shoot's imperfections (module docstring): noise in grey levels, drifts as fractions.
 READ_NOISE, SHOT_NOISE = 1.5, 0.12
 EXPOSURE_SD, EXPOSURE_DRIFT = 0.05, 0.03
@@ -158,61 +161,118 @@ def synth_capture(
     from PIL import Image
     from tqdm import tqdm
 
-    from avatar_runtime.audio.tts import Speech, write_wav
-    from avatar_runtime.media import open_writer
-
     bar = tqdm(total=sum(takes), unit="frame", desc="shoot", disable=not progress)
     with CaptureRig(head, atlas, cameras, size=config.size, seed=config.seed, detail=config.detail,
                     hair=hair) as rig:  # fmt: skip
         for c, plate in rig.backgrounds.items():
             Image.fromarray(shoot.expose(c, plate[None], 0)[0]).save(out / BACKGROUNDS_DIR /
                                                                      f"{c}.png")  # fmt: skip
-        summary_takes = []
-        for k, (n, seq) in enumerate(zip(takes, seeds, strict=True)):
-            name = f"take{k + 1}"
-            frontend.reset()
-            perf = perform_take(head, frontend, n, np.random.default_rng(seq), fps=config.fps,
-                                whole_sentences=True)  # fmt: skip
-            take_dir = out / TAKES_DIR / name
-            take_dir.mkdir(parents=True)
-            pcm = take_audio(frontend.kept(perf.sentences), perf.sentence_starts, n / config.fps,
-                             frontend.sample_rate_hz)  # fmt: skip
-            write_wav(take_dir / f"{AUDIO_STEM}.wav",
-                      Speech(pcm, frontend.sample_rate_hz, [], len(pcm) / frontend.sample_rate_hz))
-            (take_dir / TRANSCRIPT_FILE).write_text(" ".join(perf.sentences) + "\n",
-                                                   encoding="utf-8")  # fmt: skip
-            writers = {c: open_writer(take_dir / f"{c}.mp4", size=(config.size, config.size),
-                                      fps=config.fps, codec="h264", options=VIDEO_OPTIONS)
-                       for c in cameras}  # fmt: skip
-            mouths, eyes_all = [], []
-            try:
-                for s in range(0, n, config.chunk):
-                    sl = slice(s, min(s + config.chunk, n))
-                    mouth, eyes = painter.paint_batch(perf.w[sl], perf.gaze[sl])
-                    for c, (frames, _) in rig.capture(perf.b[sl], perf.pose[sl], mouth,
-                                                      eyes).items():  # fmt: skip
-                        shot = shoot.expose(c, frames, s)
-                        alpha = np.full(shot.shape[:3] + (1,), 255, np.uint8)
-                        writers[c].write(np.concatenate([shot, alpha], axis=-1))
-                    mouths.append(mouth[..., :3])
-                    eyes_all.append(eyes[..., :3])
-                    bar.update(sl.stop - sl.start)
-            except BaseException:
-                for w in writers.values():
-                    w.abort()
-                raise
-            for w in writers.values():
-                w.close()
-            _write_truth_take(truth, name, perf, np.concatenate(mouths), np.concatenate(eyes_all))
-            summary_takes.append({"name": name, "n_frames": n, "sentences": len(perf.sentences)})
+        summary_takes = [
+            _shoot_take(rig, shoot, (head, painter, frontend), config, n, seq, out / TAKES_DIR,
+                        truth / TAKES_DIR, f"take{k + 1}", bar, whole_sentences=True)
+            for k, (n, seq) in enumerate(zip(takes, seeds, strict=True))]  # fmt: skip
     bar.close()
     return {"capture": str(out), "truth": str(truth), "actor": actor, "takes": summary_takes,
             "identity": identity.describe(),
             "build_seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
 
 
-def _write_truth_take(truth: Path, name: str, perf, mouth: np.ndarray, eyes: np.ndarray) -> None:
-    d = truth / TAKES_DIR / name
+def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes: tuple[int, ...],
+                 cameras: tuple[str, ...] = ("cam1",), *, truth: str | Path | None = None,
+                 progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Add speech takes ``speech1`` ... to actor ``actor``'s capture folder ``out`` (written by
+    ``synth_capture`` with the same config): more of the actor speaking, filmed by ``cameras``
+    alone (default the front camera: a webcam), for the animation model (``format.SPEECH_DIR``).
+
+    Same studio, rig and voice as the takes; new sentences, styles and motion (their own random
+    stream), and the shoot's imperfections drawn anew (another session). The truth goes to
+    ``<truth>/speech/<take>/`` without the texture arrays (they would be gigabytes), and the
+    hidden styles beside the takes'.
+    """
+    from tqdm import tqdm
+
+    from training.head.build import build_head
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    truth = Path(truth) if truth is not None else out.with_name(out.name + ".truth")
+    name = "default" if actor is None else f"actor{actor}"
+    meta = json.loads((out / CAPTURE_FILE).read_text()) if (out / CAPTURE_FILE).is_file() else {}
+    if meta.get("name") != name or meta.get("fps") != config.fps:
+        raise FileNotFoundError(f"{out} is not {name}'s capture at {config.fps} fps (synth the "
+                                "capture first, with the same --actor and --config)")
+    if (out / SPEECH_DIR).exists() and any((out / SPEECH_DIR).iterdir()):
+        raise FileExistsError(f"{out / SPEECH_DIR} is not empty; delete it to shoot it again")
+    identity = DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
+    stream = DEFAULT_STREAM if actor is None else actor
+    head, atlas, _ = build_head(identity)
+    rig_all = rig_cameras(config.rig, config.size)
+    unknown = sorted(set(cameras) - set(rig_all))
+    if unknown or not cameras:
+        raise ValueError(f"speech cameras {list(cameras)}: the rig has {', '.join(rig_all)}")
+    seeds = np.random.SeedSequence([config.seed, stream, SPEECH_STREAM]).spawn(len(takes))
+    shoot = Shoot(list(cameras), (config.seed * 1000 + stream) ^ SPEECH_STREAM, max(takes),
+                  config.fps)  # fmt: skip
+    hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
+    actor_parts = (head, TexturePainter(head, atlas, identity.palette), SpokenFrontend())
+    bar = tqdm(total=sum(takes), unit="frame", desc="speech", disable=not progress)
+    with CaptureRig(head, atlas, {c: rig_all[c] for c in cameras}, size=config.size,
+                    seed=config.seed, detail=config.detail, hair=hair) as rig:  # fmt: skip
+        summary = [_shoot_take(rig, shoot, actor_parts, config, n, seq, out / SPEECH_DIR,
+                               truth / SPEECH_DIR, f"speech{k + 1}", bar, textures=False)
+                   for k, (n, seq) in enumerate(zip(takes, seeds, strict=True))]  # fmt: skip
+    bar.close()
+    return {"capture": str(out), "truth": str(truth), "speech": summary,
+            "cameras": list(cameras), "build_seconds": round(time.perf_counter() - t0, 1)}
+
+
+def _shoot_take(rig, shoot: Shoot, actor_parts, config: SynthConfig, n: int, seq, takes_dir: Path,
+                truth_dir: Path, name: str, bar, *, whole_sentences: bool = True,
+                textures: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Perform, voice, film and encode one take into ``takes_dir/name``, its truth into
+    ``truth_dir/name`` (the hidden styles beside the shoot's)."""
+    from avatar_runtime.audio.tts import Speech, write_wav
+    from avatar_runtime.media import open_writer
+
+    head, painter, frontend = actor_parts
+    frontend.reset()
+    perf = perform_take(head, frontend, n, np.random.default_rng(seq), fps=config.fps,
+                        whole_sentences=whole_sentences)  # fmt: skip
+    take_dir = takes_dir / name
+    take_dir.mkdir(parents=True)
+    pcm = take_audio(frontend.kept(perf.sentences), perf.sentence_starts, n / config.fps,
+                     frontend.sample_rate_hz)  # fmt: skip
+    write_wav(take_dir / f"{AUDIO_STEM}.wav",
+              Speech(pcm, frontend.sample_rate_hz, [], len(pcm) / frontend.sample_rate_hz))
+    (take_dir / TRANSCRIPT_FILE).write_text(" ".join(perf.sentences) + "\n", encoding="utf-8")
+    writers = {c: open_writer(take_dir / f"{c}.mp4", size=(config.size, config.size),
+                              fps=config.fps, codec="h264", options=VIDEO_OPTIONS)
+               for c in rig.cameras}  # fmt: skip
+    mouths, eyes_all = [], []
+    try:
+        for s in range(0, n, config.chunk):
+            sl = slice(s, min(s + config.chunk, n))
+            mouth, eyes = painter.paint_batch(perf.w[sl], perf.gaze[sl])
+            for c, (frames, _) in rig.capture(perf.b[sl], perf.pose[sl], mouth, eyes).items():
+                shot = shoot.expose(c, frames, s)
+                alpha = np.full(shot.shape[:3] + (1,), 255, np.uint8)
+                writers[c].write(np.concatenate([shot, alpha], axis=-1))
+            if textures:
+                mouths.append(mouth[..., :3])
+                eyes_all.append(eyes[..., :3])
+            bar.update(sl.stop - sl.start)
+    except BaseException:
+        for w in writers.values():
+            w.abort()
+        raise
+    for w in writers.values():
+        w.close()
+    _write_truth_take(truth_dir / name, perf, np.concatenate(mouths) if textures else None,
+                      np.concatenate(eyes_all) if textures else None)  # fmt: skip
+    return {"name": name, "n_frames": n, "sentences": len(perf.sentences)}
+
+
+def _write_truth_take(d: Path, perf, mouth: np.ndarray | None, eyes: np.ndarray | None) -> None:
     d.mkdir(parents=True)
     np.savez(d / "params.npz", pose=perf.pose, b=perf.b, w=perf.w, gaze=perf.gaze,
              visemes=perf.visemes)  # fmt: skip
@@ -220,10 +280,12 @@ def _write_truth_take(truth: Path, name: str, perf, mouth: np.ndarray, eyes: np.
         "sentences": perf.sentences, "sentence_starts_s": perf.sentence_starts,
         "phonemes": [{"phoneme": p.phoneme, "start_s": p.start_s, "end_s": p.end_s}
                      for p in perf.phonemes]})  # fmt: skip
-    np.save(d / "mouth.npy", mouth, allow_pickle=False)
-    np.save(d / "eyes.npy", eyes, allow_pickle=False)
-    write_hidden_styles(truth, name, labels=perf.style.labels, intensity=perf.style.intensity,
-                        styles=STYLES, modulation=perf.modulation)  # fmt: skip
+    if mouth is not None:
+        np.save(d / "mouth.npy", mouth, allow_pickle=False)
+        np.save(d / "eyes.npy", eyes, allow_pickle=False)
+    write_hidden_styles(d.parents[1], d.name, labels=perf.style.labels,
+                        intensity=perf.style.intensity, styles=STYLES,
+                        modulation=perf.modulation)  # fmt: skip
 
 
 def _write_json(path: Path, data: Any) -> None:

@@ -1,0 +1,147 @@
+"""The speech stage of ``avatar build``: a capture's speech takes become more training takes for
+the animation model.
+
+The takes of a capture train every model, and a shoot of 260 s (the cpu shoot, the paper's
+6500 frames) is too little speech for the animation net: it learns the script by heart, and
+its lip error on held-out frames stays near the viseme lookup's (docs/animation.md: 0.81 of
+lookup on 260 s, 0.41 with 51 min more). More speech is cheap to film (one webcam will do) and
+needs none of what makes a take expensive, so a capture may hold speech takes
+(``format.SPEECH_DIR``), and the face model, once trained on the takes, turns them into
+parameters as it does the takes' (``face_params.encode_frames``). Per speech take:
+
+1. **Landmarks** of each camera that filmed it (cached beside the footage) and the **fit** of
+   pose and b with the actor's shape held, the shape the dataset stage fitted on the first take;
+   cached per take in ``<work>/speech-fit``;
+2. **Visemes** from the audio and transcript through the speech aligner;
+3. **Crops** of the mouth and eyes from those cameras, over the dataset's static atlas where
+   they see nothing (``dataset_stage.Crops``, the takes' extraction);
+4. **Parameters**: both encoders' means with b, and the pose, (T, 518).
+
+Each take's parameters go to ``<work>/speech/<take>.npz`` with a key of what made them (the
+capture, the take, the face model's weights, the shape, the keyframe spacing): an interrupted
+stage resumes after its last whole take, and a retrained face model redoes them all.
+``<work>/speech/params.npz`` holds every take in the ``face_params`` format without validation
+frames, which the animation stage adds to the takes' parameters (``merge_params``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.capture.dataset_stage import (
+    SCHEME,
+    Crops,
+    fit_capture_take,
+    load_fit,
+    reference_view,
+    take_visemes,
+    views_at,
+)
+from training.capture.format import CaptureError, CaptureFolder, CaptureTake
+from training.capture.landmarks import Detector
+from training.capture.texture import TextureExtractor
+
+PARAMS = "params.npz"
+
+
+def _key(capture: Path, take: CaptureTake, face: bytes, shape: np.ndarray, every: int) -> str:
+    h = hashlib.sha256(json.dumps([str(capture.resolve()), take.name, take.n_frames, take.cameras,
+                                   SCHEME, every]).encode())  # fmt: skip
+    h.update(face)
+    h.update(np.ascontiguousarray(shape, np.float64).tobytes())
+    return h.hexdigest()
+
+
+def held_shape(folder: CaptureFolder, work: Path) -> np.ndarray:
+    """The actor's shape as the dataset stage fitted it on the first take (its fit cache)."""
+    first = next(iter(folder.takes))
+    path = work / "fit" / f"{first}.npz"
+    if not path.is_file():
+        raise CaptureError(f"{path} is missing: the speech stage holds the shape the dataset "
+                           "stage fitted; run the dataset stage first", path)  # fmt: skip
+    return load_fit(path).shape
+
+
+def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
+                  detector: Detector,
+                  progress: Callable[[float], None] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Write ``<work>/speech/params.npz`` from the capture's speech takes (module docstring),
+    with the dataset (``<work>/dataset``) and face model (``<work>/face``) of the same build;
+    returns what it did. A capture without speech takes writes nothing."""
+    from training.data.dataset import CaptureDataset
+    from training.face_params import write_extra_params
+    from training.head.build import build_head
+    from training.train_face import load_face_model
+
+    capture, work = Path(capture), Path(work)
+    folder = CaptureFolder(capture)
+    out = work / "speech"
+    (out / PARAMS).unlink(missing_ok=True)
+    if not folder.speech:
+        return {"takes": 0, "frames": 0}
+    shape = held_shape(folder, work)
+    head, atlas = CaptureDataset(work / "dataset").head()
+    models = {r: load_face_model(work / "face", r)[0] for r in ("mouth", "eyes")}
+    face = b"".join((work / "face" / f"{r}.safetensors").read_bytes() for r in models)
+    ex = TextureExtractor(head)
+    rects = {r: getattr(head, f"{r}_rect").pixels(*head.atlas_size) for r in ("mouth", "eyes")}
+    template = build_head()[0]
+    report = progress or (lambda frac: None)
+    xs, visemes, rms, keys = {}, {}, {}, []
+    total = sum(t.n_frames for t in folder.speech.values())
+    done = 0
+    out.mkdir(parents=True, exist_ok=True)
+    for name, take in folder.speech.items():
+        key = _key(capture, take, face, shape, keyframe_every)
+        keys.append(key)
+        path = out / f"{name}.npz"
+        if path.is_file():
+            with np.load(path) as z:
+                if str(z["key"]) == key:
+                    xs[name], visemes[name] = z["x"].astype(np.float32), z["visemes"]
+                    rms[name] = float(z["rms_px"])
+                    done += take.n_frames
+                    continue
+        x, vis, rms[name] = _encode_take(folder, take, work, detector, template, shape,
+                                         (ex, rects, keyframe_every, atlas), models,
+                                         lambda i, at=done: report((at + i) / total))
+        np.savez(path.with_suffix(".partial.npz"), x=x.astype(np.float16), visemes=vis, key=key,
+                 rms_px=rms[name])  # fmt: skip
+        path.with_suffix(".partial.npz").replace(path)
+        xs[name], visemes[name] = x, vis
+        done += take.n_frames
+    digest = hashlib.sha256("".join(keys).encode()).hexdigest()
+    write_extra_params(out / PARAMS, xs, visemes, int(round(folder.fps)), digest)
+    return {"takes": len(xs), "frames": total,
+            "fit_rms_px": round(float(np.mean(list(rms.values()))), 3)}  # fmt: skip
+
+
+def _encode_take(folder: CaptureFolder, take: CaptureTake, work: Path, detector: Detector,
+                 template, shape: np.ndarray, texture, models,
+                 report: Callable[[int], Any]) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
+    """(x (T, 518), visemes (T,), mean fit residual in px) of one speech take."""
+    from training.face_params import encode_frames
+
+    ex, rects, every, atlas = texture
+    frames = {c: take.frames(c) for c in take.cameras}
+    cache = work / "speech-fit" / f"{take.name}.npz"
+    if cache.is_file() and not np.allclose(load_fit(cache).shape, shape):
+        cache.unlink()  # fitted with another shape: the dataset stage ran again
+    fit = fit_capture_take(folder, take, frames, detector, template, shape, cache)
+    vis, _ = take_visemes(take, take.n_frames, folder.fps)
+    n = take.n_frames
+    crops = Crops(ex, rects, every, reference_view(ex, fit, views_at(folder, frames, 0), 0))
+    tex = {r: np.empty((n, h, w, 3), np.uint8) for r, (_, _, w, h) in rects.items()}
+    for i in range(n):
+        got = crops.frame(fit, lambda j: views_at(folder, frames, j), i, n, atlas)
+        for r in tex:
+            tex[r][i] = got[r]
+        report(i + 1)
+    x = encode_frames(models, tex["mouth"], tex["eyes"], fit.b, fit.pose)
+    return x, vis, float(np.nanmean(fit.rms_px))
