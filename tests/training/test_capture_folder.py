@@ -184,8 +184,16 @@ def test_speech_takes_are_filmed_by_some_cameras_and_their_truth_kept_apart(shoo
     assert (truth / "speech" / "speech1" / "params.npz").is_file()
     assert (truth / HIDDEN_DIR / "speech1.npz").is_file()
     assert not list((truth / "speech").rglob("*.npy"))  # no texture arrays
-    assert main(args) != 0  # once only
-    assert "speech is not empty" in capsys.readouterr().err
+    assert main(args) == 0  # a second one, numbered on
+    assert list(CaptureFolder(d).speech) == ["speech1", "speech2"]
+    assert not (d / ".speech-partial").exists()
+    second = CaptureFolder(d).speech["speech2"]
+    assert second.transcript != speech.transcript
+    shutil.rmtree(d / "speech" / "speech2")  # shot again: the same take (espeak-ng's timing
+    assert main(args) == 0                   # varies by a few samples from call to call)
+    again = CaptureFolder(d).speech["speech2"]
+    assert again.transcript == second.transcript
+    assert np.abs(again.frames("cam1").astype(int) - second.frames("cam1")).mean() < 1.0
     assert main([*args[:4], "default", *args[5:]]) != 0
     assert "is not default's capture" in capsys.readouterr().err
 

@@ -180,15 +180,20 @@ def synth_capture(
 def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes: tuple[int, ...],
                  cameras: tuple[str, ...] = ("cam1",), *, truth: str | Path | None = None,
                  progress: bool = True) -> dict[str, Any]:  # fmt: skip
-    """Add speech takes ``speech1`` ... to actor ``actor``'s capture folder ``out`` (written by
+    """Add ``len(takes)`` speech takes to actor ``actor``'s capture folder ``out`` (written by
     ``synth_capture`` with the same config): more of the actor speaking, filmed by ``cameras``
     alone (default the front camera: a webcam), for the animation model (``format.SPEECH_DIR``).
 
-    Same studio, rig and voice as the takes; new sentences, styles and motion (their own random
-    stream), and the shoot's imperfections drawn anew (another session). The truth goes to
+    They are numbered on from the folder's last speech take, and speech take k is the same
+    whether it was shot alone or with others: its performance and the shoot's imperfections come
+    from its own random stream (the studio, rig and voice are the takes'; the sentences, styles,
+    motion and the sensor's drifts are new). A take is moved into ``speech/`` only once it is
+    whole, so an interrupted shoot leaves the folder valid. The truth goes to
     ``<truth>/speech/<take>/`` without the texture arrays (they would be gigabytes), and the
     hidden styles beside the takes'.
     """
+    import shutil
+
     from tqdm import tqdm
 
     from training.head.build import build_head
@@ -201,8 +206,6 @@ def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes:
     if meta.get("name") != name or meta.get("fps") != config.fps:
         raise FileNotFoundError(f"{out} is not {name}'s capture at {config.fps} fps (synth the "
                                 "capture first, with the same --actor and --config)")
-    if (out / SPEECH_DIR).exists() and any((out / SPEECH_DIR).iterdir()):
-        raise FileExistsError(f"{out / SPEECH_DIR} is not empty; delete it to shoot it again")
     identity = DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
     stream = DEFAULT_STREAM if actor is None else actor
     head, atlas, _ = build_head(identity)
@@ -210,18 +213,26 @@ def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes:
     unknown = sorted(set(cameras) - set(rig_all))
     if unknown or not cameras:
         raise ValueError(f"speech cameras {list(cameras)}: the rig has {', '.join(rig_all)}")
-    seeds = np.random.SeedSequence([config.seed, stream, SPEECH_STREAM]).spawn(len(takes))
-    shoot = Shoot(list(cameras), (config.seed * 1000 + stream) ^ SPEECH_STREAM, max(takes),
-                  config.fps)  # fmt: skip
+    shot = [p.name.removeprefix("speech") for p in (out / SPEECH_DIR).glob("speech*")]
+    first = max((int(k) for k in shot if k.isdigit()), default=0)
+    partial = out / ".speech-partial"
+    shutil.rmtree(partial, ignore_errors=True)
     hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
     actor_parts = (head, TexturePainter(head, atlas, identity.palette), SpokenFrontend())
     bar = tqdm(total=sum(takes), unit="frame", desc="speech", disable=not progress)
+    summary = []
     with CaptureRig(head, atlas, {c: rig_all[c] for c in cameras}, size=config.size,
                     seed=config.seed, detail=config.detail, hair=hair) as rig:  # fmt: skip
-        summary = [_shoot_take(rig, shoot, actor_parts, config, n, seq, out / SPEECH_DIR,
-                               truth / SPEECH_DIR, f"speech{k + 1}", bar, textures=False)
-                   for k, (n, seq) in enumerate(zip(takes, seeds, strict=True))]  # fmt: skip
+        for k, n in enumerate(takes, start=first + 1):
+            seq = np.random.SeedSequence([config.seed, stream, SPEECH_STREAM, k])
+            shoot = Shoot(list(cameras), int(seq.generate_state(1)[0]), n, config.fps)
+            shutil.rmtree(truth / SPEECH_DIR / f"speech{k}", ignore_errors=True)
+            summary.append(_shoot_take(rig, shoot, actor_parts, config, n, seq, partial,
+                                       truth / SPEECH_DIR, f"speech{k}", bar, textures=False))
+            (out / SPEECH_DIR).mkdir(exist_ok=True)
+            (partial / f"speech{k}").rename(out / SPEECH_DIR / f"speech{k}")
     bar.close()
+    shutil.rmtree(partial, ignore_errors=True)
     return {"capture": str(out), "truth": str(truth), "speech": summary,
             "cameras": list(cameras), "build_seconds": round(time.perf_counter() - t0, 1)}
 
