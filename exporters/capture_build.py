@@ -87,6 +87,11 @@ class _State:
     def done(self, stage: str) -> bool:
         return stage in self.doc["done"]
 
+    def redo_from(self, stage: str) -> None:
+        """Forget ``stage`` and every stage after it (their inputs changed)."""
+        later = STAGES[STAGES.index(stage):]
+        self.doc["done"] = {k: v for k, v in self.doc["done"].items() if k not in later}
+
     def finish(self, stage: str, seconds: float, **info: Any) -> None:
         self.doc["done"][stage] = {"seconds": round(seconds, 1), **info}
         tmp = self.path.with_suffix(".partial")
@@ -120,6 +125,10 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     state = _State(work, cfg, capture)
     detector = detector or MediaPipeDetector()
     name = name or out.name
+    spoken = state.doc["done"].get("speech", {}).get("fingerprint")
+    if spoken is not None and spoken != speech_fingerprint(capture):
+        say("the capture's speech takes changed: the speech stage and those after it run again")
+        state.redo_from("speech")
     steps = {"capture": lambda: _capture(capture, detector),
              "dataset": lambda: _dataset(capture, work, cfg, detector, progress),
              "face": lambda: _face(work, cfg, progress),
@@ -197,6 +206,16 @@ def _face(work: Path, cfg: BuildConfig, progress: bool):
     return {f"{r}_l1": round(m["l1"], 4) for r, m in results.items()}
 
 
+def speech_fingerprint(capture: Path) -> str:
+    """What the speech stage encoded: the capture's speech takes, their frames and cameras."""
+    import hashlib
+
+    from training.capture.format import CaptureFolder
+
+    takes = [[n, t.n_frames, t.cameras] for n, t in CaptureFolder(capture).speech.items()]
+    return hashlib.sha256(json.dumps(takes).encode()).hexdigest()[:16]
+
+
 def _speech(capture: Path, work: Path, cfg: BuildConfig, detector, progress: bool):
     from training.capture.speech_stage import speech_params
 
@@ -207,10 +226,11 @@ def _speech(capture: Path, work: Path, cfg: BuildConfig, detector, progress: boo
         bar.refresh()
 
     try:
-        return speech_params(capture, work, keyframe_every=cfg.keyframe_every, detector=detector,
+        info = speech_params(capture, work, keyframe_every=cfg.keyframe_every, detector=detector,
                              progress=report)  # fmt: skip
     finally:
         bar.close()
+    return {**info, "fingerprint": speech_fingerprint(capture)}
 
 
 def training_params(work: Path):
@@ -240,7 +260,11 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     from training.train_animation import train_animation
 
     params = training_params(work)
-    train_animation(params, work / "animation-run", animation_preset(cfg.animation),
+    run = work / "animation-run"
+    # a run on other parameters (the speech takes changed) starts again
+    stale = any(json.loads(f.read_text()).get("data_hash") not in (None, params.data_hash)
+                for f in run.glob("*.json"))  # fmt: skip
+    train_animation(params, run, animation_preset(cfg.animation), fresh=stale,
                     progress=progress)  # fmt: skip
     models, meta = load_animation_models(work / "animation-run")
     err = fp16_error(models, params)

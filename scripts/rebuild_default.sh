@@ -6,6 +6,9 @@
 #     skips the fit, about 45 min on the EPYC) and the outputs of the finished face, animation
 #     and renderer stages with their state.json entries (those stages are then skipped; the
 #     dataset stage, which the face and renderer outputs need, is redone);
+#   - the speech takes (more speech for the animation model, filmed by the front camera) are
+#     shot on until the capture holds SPEECH_TAKES of them (default below; raise it to add more:
+#     only the new ones are shot, fitted and encoded, and the animation stage is redone);
 #   - every stage after that resumes from the work folder as `avatar build` does.
 # Run it in the background (nohup scripts/rebuild_default.sh > runs/rebuild-default.log 2>&1 &);
 # `scripts/rebuild_default.sh --save` copies what the next machine needs back into builds/default/.
@@ -15,9 +18,11 @@ CAPTURE=runs/default-capture
 WORK=runs/default-rebuilt.build
 SAVED=builds/default
 KEPT="face animation renderer"  # stage outputs small enough to commit (tens of MB in all)
+SPEECH_TAKES=${SPEECH_TAKES:-24}  # of 1600 frames (64 s) each
 if [ "${1:-}" = "--save" ]; then
-  mkdir -p "$SAVED/fit"
+  mkdir -p "$SAVED/fit" "$SAVED/speech-fit"
   cp "$WORK"/fit/*.npz "$SAVED/fit/"
+  cp "$WORK"/speech-fit/*.npz "$SAVED/speech-fit/" 2>/dev/null || true
   .venv/bin/python - "$WORK" "$SAVED" $KEPT <<'PY'
 import json, shutil, sys
 from pathlib import Path
@@ -38,9 +43,16 @@ if [ ! -f "$CAPTURE.done" ]; then
   .venv/bin/avatar synth --config cpu --actor default --out "$CAPTURE"
   touch "$CAPTURE.done"
 fi
-mkdir -p "$WORK/fit"
-for f in "$SAVED"/fit/*.npz; do
-  [ -e "$f" ] && [ ! -e "$WORK/fit/$(basename "$f")" ] && cp "$f" "$WORK/fit/"
+SHOT=$(find "$CAPTURE/speech" -mindepth 1 -maxdepth 1 -type d 2>/dev/null | wc -l)
+if [ "$SHOT" -lt "$SPEECH_TAKES" ]; then
+  .venv/bin/avatar synth --config cpu --actor default --out "$CAPTURE" --append \
+    --speech-takes $((SPEECH_TAKES - SHOT)) --speech-frames 1600
+fi
+mkdir -p "$WORK/fit" "$WORK/speech-fit"
+for kind in fit speech-fit; do
+  for f in "$SAVED/$kind"/*.npz; do
+    [ -e "$f" ] && [ ! -e "$WORK/$kind/$(basename "$f")" ] && cp "$f" "$WORK/$kind/"
+  done
 done
 if [ -f "$SAVED/state.json" ]; then
   .venv/bin/python - "$WORK" "$SAVED" <<'PY'

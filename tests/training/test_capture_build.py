@@ -90,7 +90,7 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
     every = BUILD_CONFIGS["tiny"].keyframe_every
     again = speech_params(root / "capture", work, keyframe_every=every,
                           detector=MediaPipeDetector())  # fmt: skip
-    assert again == {k: v for k, v in state["speech"].items() if k != "seconds"}
+    assert again == {k: state["speech"][k] for k in ("takes", "frames", "fit_rms_px")}
     assert np.array_equal(load_params(work / "speech" / "params.npz").x["speech1"],
                           speech.x["speech1"])  # fmt: skip
     with pytest.raises(AssertionError, match="was redone"):  # another keyframe spacing
@@ -245,3 +245,28 @@ def test_an_interrupted_dataset_stage_resumes_after_its_last_whole_take(built, t
         assert np.array_equal(take.pose, clean.take("take1").pose)
         assert np.array_equal(take.b, clean.take("take1").b)
         assert np.mean(take.visemes == clean.take("take1").visemes) > 0.95
+
+
+def test_changed_speech_takes_redo_the_speech_stage_and_those_after_it(built, monkeypatch,
+                                                                      capsys):
+    from exporters import capture_build
+
+    root, out, _ = built
+    path = out.with_name("actor1.build") / "state.json"
+    kept = path.read_text()
+    state = json.loads(kept)
+    assert state["done"]["speech"]["fingerprint"] == capture_build.speech_fingerprint(
+        root / "capture")
+    state["done"]["speech"]["fingerprint"] = "another shoot"
+    path.write_text(json.dumps(state))
+    ran = []
+    for stage in ("speech", "animation", "export", "proof"):
+        monkeypatch.setattr(capture_build, f"_{stage}", lambda *a, s=stage: ran.append(s))
+    try:
+        assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+                       "--no-progress"]) == 0
+        assert ran == ["speech", "animation", "export", "proof"]
+        printed = capsys.readouterr().out
+        assert "speech takes changed" in printed and printed.count("done earlier") == 4
+    finally:
+        path.write_text(kept)
