@@ -8,15 +8,13 @@ checkpoints, the fit from its per-take cache, the landmarks from theirs):
    of every take, where its cache is missing or stale;
 2. ``dataset``: fit, visemes, textures and frames (``training.capture.dataset_stage``);
 3. ``face``: the mouth and eye VAEs, then their artifacts and the per-frame face parameters;
-4. ``renderer``: I_orig of every frame and camera, then the neural renderer (it reads the
-   dataset and the face model only, so it runs before the animation stage: a build that is
-   given more speech later redoes only what follows);
-5. ``speech``: the capture's speech takes, if it has any, fitted, cropped and encoded by the
+4. ``speech``: the capture's speech takes, if it has any, fitted, cropped and encoded by the
    face model into more training takes for the animation model
    (``training.capture.speech_stage``);
-6. ``animation``: priors, style encoder, animation net and 2D style VAE on the takes and the
+5. ``animation``: priors, style encoder, animation net and 2D style VAE on the takes and the
    speech takes, then the presets (k-means clusters of the training windows, named
    ``style-1`` ... : a real capture has no style labels);
+6. ``renderer``: I_orig of every frame and camera, then the neural renderer;
 7. ``export``: every model to ONNX with parity checks, the bundle written, with the most frontal
    capture camera as the serving camera and its clean plate as the background;
 8. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
@@ -37,7 +35,12 @@ from typing import Any
 
 import numpy as np
 
-STAGES = ("capture", "dataset", "face", "renderer", "speech", "animation", "export", "proof")
+STAGES = ("capture", "dataset", "face", "speech", "animation", "renderer", "export", "proof")
+NEEDS = {"dataset": ("capture",), "face": ("dataset",), "speech": ("face",),
+         "animation": ("speech",), "renderer": ("face",), "export": ("animation", "renderer"),
+         "proof": ("export",)}  # fmt: skip
+"""What each stage reads: a stage whose input changed is redone with everything that needs it
+(more speech takes redo the animation, not the renderer)."""
 STATE = "state.json"
 
 
@@ -87,10 +90,13 @@ class _State:
     def done(self, stage: str) -> bool:
         return stage in self.doc["done"]
 
-    def redo_from(self, stage: str) -> None:
-        """Forget ``stage`` and every stage after it (their inputs changed)."""
-        later = STAGES[STAGES.index(stage):]
-        self.doc["done"] = {k: v for k, v in self.doc["done"].items() if k not in later}
+    def redo(self, stage: str) -> None:
+        """Forget ``stage`` and every stage that needs it (``NEEDS``): their inputs changed."""
+        gone = {stage}
+        for later in STAGES[STAGES.index(stage) + 1:]:
+            if gone & set(NEEDS.get(later, ())):
+                gone.add(later)
+        self.doc["done"] = {k: v for k, v in self.doc["done"].items() if k not in gone}
 
     def finish(self, stage: str, seconds: float, **info: Any) -> None:
         self.doc["done"][stage] = {"seconds": round(seconds, 1), **info}
@@ -127,8 +133,9 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     name = name or out.name
     spoken = state.doc["done"].get("speech", {}).get("fingerprint")
     if spoken is not None and spoken != speech_fingerprint(capture):
-        say("the capture's speech takes changed: the speech stage and those after it run again")
-        state.redo_from("speech")
+        say("the capture's speech takes changed: the speech stage and those that need it run "
+            "again")
+        state.redo("speech")
     steps = {"capture": lambda: _capture(capture, detector),
              "dataset": lambda: _dataset(capture, work, cfg, detector, progress),
              "face": lambda: _face(work, cfg, progress),

@@ -247,8 +247,7 @@ def test_an_interrupted_dataset_stage_resumes_after_its_last_whole_take(built, t
         assert np.mean(take.visemes == clean.take("take1").visemes) > 0.95
 
 
-def test_changed_speech_takes_redo_the_speech_stage_and_those_after_it(built, monkeypatch,
-                                                                      capsys):
+def test_changed_speech_takes_redo_the_stages_that_need_them(built, monkeypatch, capsys):
     from exporters import capture_build
 
     root, out, _ = built
