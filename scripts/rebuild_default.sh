@@ -43,7 +43,8 @@ if [ ! -f "$CAPTURE.done" ]; then
   .venv/bin/avatar synth --config cpu --actor default --out "$CAPTURE"
   touch "$CAPTURE.done"
 fi
-SHOT=$(find "$CAPTURE/speech" -mindepth 1 -maxdepth 1 -type d 2>/dev/null | wc -l)
+SHOT=0
+[ -d "$CAPTURE/speech" ] && SHOT=$(find "$CAPTURE/speech" -mindepth 1 -maxdepth 1 -type d | wc -l)
 if [ "$SHOT" -lt "$SPEECH_TAKES" ]; then
   .venv/bin/avatar synth --config cpu --actor default --out "$CAPTURE" --append \
     --speech-takes $((SPEECH_TAKES - SHOT)) --speech-frames 1600
