@@ -15,7 +15,7 @@ SPEECH_FRAMES = 100
 
 @pytest.fixture(scope="module")
 def built(shoot, tmp_path_factory):
-    """The tiny shoot of actor 1, copied (the build caches landmarks in it) with one speech take
+    """The tiny shoot of actor 1, copied (the build caches landmarks in it) with two speech takes
     of the front camera added, built to a bundle."""
     from training.capture.synth import synth_speech
     from training.data.build import get_config
@@ -24,7 +24,7 @@ def built(shoot, tmp_path_factory):
     capture, truth, _ = shoot
     root = tmp_path_factory.mktemp("build")
     shutil.copytree(capture, root / "capture")
-    synth_speech(get_config("tiny"), DEV_ACTOR, root / "capture", (SPEECH_FRAMES,),
+    synth_speech(get_config("tiny"), DEV_ACTOR, root / "capture", (SPEECH_FRAMES,) * 2,
                  truth=root / "speech.truth", progress=False)  # fmt: skip
     out = root / "avatars" / "actor1"
     assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
@@ -62,8 +62,9 @@ def test_the_build_goes_through_every_stage_from_the_capture_alone(built):
 
 
 def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monkeypatch):
-    """The speech stage encodes the speech take with the build's face model; the animation
-    model trains on both; a rerun keeps the encoded take, a changed input redoes it."""
+    """The speech stage encodes the speech takes (two at once, in two processes) with the build's
+    face model; the animation model trains on them and the take; a rerun keeps the encoded
+    takes, a changed input redoes them."""
     from exporters.capture_build import BUILD_CONFIGS, training_params
     from training.capture import dataset_stage
     from training.capture.face_mesh import MediaPipeDetector
@@ -73,13 +74,16 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
     root, out, _ = built
     work = out.with_name("actor1.build")
     state = json.loads((work / "state.json").read_text())["done"]
-    assert state["speech"]["takes"] == 1 and state["speech"]["frames"] == SPEECH_FRAMES
+    assert state["speech"]["takes"] == 2 and state["speech"]["frames"] == 2 * SPEECH_FRAMES
     speech = load_params(work / "speech" / "params.npz")
-    assert list(speech.x) == ["speech1"] and speech.x["speech1"].shape == (SPEECH_FRAMES, 518)
-    assert np.isfinite(speech.x["speech1"]).all() and speech.x["speech1"][:, :512].std() > 0.1
-    assert (speech.visemes["speech1"] > 0).mean() > 0.3  # it speaks
+    assert list(speech.x) == ["speech1", "speech2"]
+    for x, vis in zip(speech.x.values(), speech.visemes.values(), strict=True):
+        assert x.shape == (SPEECH_FRAMES, 518) and np.isfinite(x).all()
+        assert x[:, :512].std() > 0.1 and (vis > 0).mean() > 0.3  # it speaks
+    assert not np.allclose(speech.x["speech1"], speech.x["speech2"])
     trained = training_params(work)
-    assert set(trained.x) == {"take1", "speech1"} and trained.validation[0] == "take1"
+    assert set(trained.x) == {"take1", "speech1", "speech2"}
+    assert trained.validation[0] == "take1"
     meta = json.loads((work / "animation-run" / "animation.json").read_text())
     assert meta["data_hash"] == trained.data_hash
 
@@ -89,13 +93,13 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
     monkeypatch.setattr(dataset_stage.Crops, "frame", no_crops)
     every = BUILD_CONFIGS["tiny"].keyframe_every
     again = speech_params(root / "capture", work, keyframe_every=every,
-                          detector=MediaPipeDetector())  # fmt: skip
+                          detector=MediaPipeDetector(), workers=1)  # fmt: skip
     assert again == {k: state["speech"][k] for k in ("takes", "frames", "fit_rms_px")}
     assert np.array_equal(load_params(work / "speech" / "params.npz").x["speech1"],
                           speech.x["speech1"])  # fmt: skip
     with pytest.raises(AssertionError, match="was redone"):  # another keyframe spacing
         speech_params(root / "capture", work, keyframe_every=every + 1,
-                      detector=MediaPipeDetector())  # fmt: skip
+                      detector=MediaPipeDetector(), workers=1)  # fmt: skip
     assert not (work / "speech" / "params.npz").exists()  # no stale file is left to train on
 
 

@@ -69,15 +69,18 @@ def held_shape(folder: CaptureFolder, work: Path) -> np.ndarray:
 
 
 def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
-                  detector: Detector,
+                  detector: Detector, workers: int | None = None,
                   progress: Callable[[float], None] | None = None) -> dict[str, Any]:  # fmt: skip
     """Write ``<work>/speech/params.npz`` from the capture's speech takes (module docstring),
     with the dataset (``<work>/dataset``) and face model (``<work>/face``) of the same build;
-    returns what it did. A capture without speech takes writes nothing."""
-    from training.data.dataset import CaptureDataset
+    returns what it did. A capture without speech takes writes nothing.
+
+    ``workers`` (default: the CPU count) encode that many takes at once, each in its own
+    process: the fit and the crops are single-threaded numpy, so one process keeps one core
+    busy."""
+    import os
+
     from training.face_params import write_extra_params
-    from training.head.build import build_head
-    from training.train_face import load_face_model
 
     capture, work = Path(capture), Path(work)
     folder = CaptureFolder(capture)
@@ -86,62 +89,112 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
     if not folder.speech:
         return {"takes": 0, "frames": 0}
     shape = held_shape(folder, work)
-    head, atlas = CaptureDataset(work / "dataset").head()
-    models = {r: load_face_model(work / "face", r)[0] for r in ("mouth", "eyes")}
-    face = b"".join((work / "face" / f"{r}.safetensors").read_bytes() for r in models)
-    ex = TextureExtractor(head)
-    rects = {r: getattr(head, f"{r}_rect").pixels(*head.atlas_size) for r in ("mouth", "eyes")}
-    template = build_head()[0]
+    face = b"".join((work / "face" / f"{r}.safetensors").read_bytes() for r in ("mouth", "eyes"))
+    keys = {n: _key(capture, t, face, shape, keyframe_every) for n, t in folder.speech.items()}
+    todo = [n for n, k in keys.items() if _cached(out / f"{n}.npz") != k]
+    total = sum(folder.speech[n].n_frames for n in todo)
     report = progress or (lambda frac: None)
-    xs, visemes, rms, keys = {}, {}, {}, []
-    total = sum(t.n_frames for t in folder.speech.values())
-    done = 0
     out.mkdir(parents=True, exist_ok=True)
-    for name, take in folder.speech.items():
-        key = _key(capture, take, face, shape, keyframe_every)
-        keys.append(key)
-        path = out / f"{name}.npz"
-        if path.is_file():
-            with np.load(path) as z:
-                if str(z["key"]) == key:
-                    xs[name], visemes[name] = z["x"].astype(np.float32), z["visemes"]
-                    rms[name] = float(z["rms_px"])
-                    done += take.n_frames
-                    continue
-        x, vis, rms[name] = _encode_take(folder, take, work, detector, template, shape,
-                                         (ex, rects, keyframe_every, atlas), models,
-                                         lambda i, at=done: report((at + i) / total))
-        np.savez(path.with_suffix(".partial.npz"), x=x.astype(np.float16), visemes=vis, key=key,
-                 rms_px=rms[name])  # fmt: skip
-        path.with_suffix(".partial.npz").replace(path)
-        xs[name], visemes[name] = x, vis
-        done += take.n_frames
-    digest = hashlib.sha256("".join(keys).encode()).hexdigest()
+    job = (capture, work, keyframe_every, detector)
+    workers = min(len(todo), workers or os.cpu_count() or 1)
+    done = 0
+    if workers <= 1:
+        for name in todo:
+            at = done
+            encode_speech_take(*job, name, keys[name],
+                               lambda i, at=at: report((at + i) / total))  # fmt: skip
+            done += folder.speech[name].n_frames
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # spawned, not forked: the build's process has torch's thread pools running
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_one_thread) as pool:  # fmt: skip
+            futures = {pool.submit(encode_speech_take, *job, n, keys[n]): n for n in todo}
+            for f in as_completed(futures):
+                f.result()
+                done += folder.speech[futures[f]].n_frames
+                report(done / total)
+    xs, visemes, rms = {}, {}, {}
+    for name in folder.speech:
+        with np.load(out / f"{name}.npz") as z:
+            if str(z["key"]) != keys[name]:
+                raise RuntimeError(f"{out / name}.npz changed while the stage ran")
+            xs[name], visemes[name] = z["x"].astype(np.float32), z["visemes"]
+            rms[name] = float(z["rms_px"])
+    digest = hashlib.sha256("".join(keys.values()).encode()).hexdigest()
     write_extra_params(out / PARAMS, xs, visemes, int(round(folder.fps)), digest)
-    return {"takes": len(xs), "frames": total,
+    return {"takes": len(xs), "frames": sum(len(x) for x in xs.values()),
             "fit_rms_px": round(float(np.mean(list(rms.values()))), 3)}  # fmt: skip
 
 
-def _encode_take(folder: CaptureFolder, take: CaptureTake, work: Path, detector: Detector,
-                 template, shape: np.ndarray, texture, models,
-                 report: Callable[[int], Any]) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
-    """(x (T, 518), visemes (T,), mean fit residual in px) of one speech take."""
+def _cached(path: Path) -> str | None:
+    """The key of an encoded speech take, or None."""
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        return str(z["key"])
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+_CONTEXT: dict[str, Any] = {}
+
+
+def _context(work: Path) -> dict[str, Any]:
+    """The build's head, texel map and face model, loaded once per process (again where the
+    files changed)."""
+    from training.data.dataset import CaptureDataset
+    from training.head.build import build_head
+    from training.train_face import load_face_model
+
+    files = [work / "dataset" / "head" / "mesh.npz",
+             *(work / "face" / f"{r}.safetensors" for r in ("mouth", "eyes"))]  # fmt: skip
+    key = [(str(f), f.stat().st_mtime_ns) for f in files]
+    if _CONTEXT.get("key") != key:
+        head, atlas = CaptureDataset(work / "dataset").head()
+        _CONTEXT.clear()
+        _CONTEXT.update(
+            key=key, atlas=atlas, ex=TextureExtractor(head), template=build_head()[0],
+            rects={r: getattr(head, f"{r}_rect").pixels(*head.atlas_size)
+                   for r in ("mouth", "eyes")},
+            models={r: load_face_model(work / "face", r)[0] for r in ("mouth", "eyes")})
+    return _CONTEXT
+
+
+def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector, name: str,
+                       key: str, report: Callable[[int], Any] | None = None) -> None:  # fmt: skip
+    """Fit, crop and encode speech take ``name`` into ``<work>/speech/<name>.npz`` (written
+    whole or not at all) with its ``key``."""
     from training.face_params import encode_frames
 
-    ex, rects, every, atlas = texture
+    ctx = _context(work)
+    ex, rects = ctx["ex"], ctx["rects"]
+    folder = CaptureFolder(capture)
+    shape = held_shape(folder, work)
+    take = folder.speech[name]
     frames = {c: take.frames(c) for c in take.cameras}
-    cache = work / "speech-fit" / f"{take.name}.npz"
+    cache = work / "speech-fit" / f"{name}.npz"
     if cache.is_file() and not np.allclose(load_fit(cache).shape, shape):
         cache.unlink()  # fitted with another shape: the dataset stage ran again
-    fit = fit_capture_take(folder, take, frames, detector, template, shape, cache)
+    fit = fit_capture_take(folder, take, frames, detector, ctx["template"], shape, cache)
     vis, _ = take_visemes(take, take.n_frames, folder.fps)
     n = take.n_frames
     crops = Crops(ex, rects, every, reference_view(ex, fit, views_at(folder, frames, 0), 0))
     tex = {r: np.empty((n, h, w, 3), np.uint8) for r, (_, _, w, h) in rects.items()}
     for i in range(n):
-        got = crops.frame(fit, lambda j: views_at(folder, frames, j), i, n, atlas)
+        got = crops.frame(fit, lambda j: views_at(folder, frames, j), i, n, ctx["atlas"])
         for r in tex:
             tex[r][i] = got[r]
-        report(i + 1)
-    x = encode_frames(models, tex["mouth"], tex["eyes"], fit.b, fit.pose)
-    return x, vis, float(np.nanmean(fit.rms_px))
+        if report is not None:
+            report(i + 1)
+    x = encode_frames(ctx["models"], tex["mouth"], tex["eyes"], fit.b, fit.pose)
+    path = work / "speech" / f"{name}.npz"
+    np.savez(path.with_suffix(".partial.npz"), x=x.astype(np.float16), visemes=vis, key=key,
+             rms_px=float(np.nanmean(fit.rms_px)))  # fmt: skip
+    path.with_suffix(".partial.npz").replace(path)
