@@ -14,7 +14,9 @@ parameters as it does the takes' (``face_params.encode_frames``). Per speech tak
    cached per take in ``<work>/speech-fit``;
 2. **Visemes** from the audio and transcript through the speech aligner;
 3. **Crops** of the mouth and eyes from those cameras, over the dataset's static atlas where
-   they see nothing (``dataset_stage.Crops``, the takes' extraction);
+   they see nothing (``dataset_stage.Crops``, the takes' extraction), with the footage's colours
+   first matched to the takes' through the camera's clean plate (``takes_gain``): a speech take
+   is another session, with another exposure and white balance;
 4. **Parameters**: both encoders' means with b, and the pose, (T, 518).
 
 Each take's parameters go to ``<work>/speech/<take>.npz`` with a key of what made them (the
@@ -48,14 +50,52 @@ from training.capture.landmarks import Detector
 from training.capture.texture import TextureExtractor
 
 PARAMS = "params.npz"
+COLOUR = "plate-median-1"
+"""How a speech take's colours are matched to the takes' (``plate_gains``); in the key."""
+GAIN_EVERY = 25
+"""Frames between the colour-gain measurements (interpolated between)."""
 
 
 def _key(capture: Path, take: CaptureTake, face: bytes, shape: np.ndarray, every: int) -> str:
     h = hashlib.sha256(json.dumps([str(capture.resolve()), take.name, take.n_frames, take.cameras,
-                                   SCHEME, every]).encode())  # fmt: skip
+                                   SCHEME, every, COLOUR]).encode())  # fmt: skip
     h.update(face)
     h.update(np.ascontiguousarray(shape, np.float64).tobytes())
     return h.hexdigest()
+
+
+def plate_gains(frames: np.ndarray, plate: np.ndarray) -> np.ndarray:
+    """(T, 3) gains per frame and channel that bring a camera's footage to the exposure and
+    white balance of its clean plate: the median ratio of plate to frame over the background
+    (away from the actor, neither black nor clipped), measured every ``GAIN_EVERY`` frames
+    and interpolated between."""
+    from scipy import ndimage
+
+    from training.capture.dataset_stage import estimate_masks
+
+    at = np.unique(np.r_[np.arange(0, len(frames), GAIN_EVERY), len(frames) - 1])
+    gains = np.ones((len(at), 3))
+    for k, i in enumerate(at):
+        f = frames[i].astype(np.float32)
+        actor = ndimage.binary_dilation(estimate_masks(frames[i : i + 1], plate)[0], iterations=4)
+        bg = ~actor & (f.min(axis=-1) > 8) & (f.max(axis=-1) < 247)
+        if bg.sum() >= 100:
+            gains[k] = np.median(plate[bg].astype(np.float32) / np.maximum(f[bg], 1.0), axis=0)
+    return np.stack([np.interp(np.arange(len(frames)), at, gains[:, c]) for c in range(3)], -1)
+
+
+def takes_gain(folder: CaptureFolder, camera: str) -> np.ndarray:
+    """(3,) the mean ``plate_gains`` of a camera over the takes: a speech take is another
+    session (another exposure and white balance: 10 % apart in the synthetic shoot), and the
+    face model learnt the takes' colours, so a speech take is brought to the plate and then to
+    the takes' mean exposure, ``plate_gains / takes_gain``."""
+    plate = folder.background(camera)
+    if plate is None:
+        raise CaptureError(f"{folder.root}/backgrounds/{camera}.png is missing: the speech stage "
+                           "matches the speech takes' colours to the takes' by the camera's "
+                           "clean plate", folder.root / "backgrounds" / f"{camera}.png")
+    return np.mean([plate_gains(t.frames(camera), plate).mean(axis=0)
+                    for t in folder.takes.values()], axis=0)  # fmt: skip
 
 
 def held_shape(folder: CaptureFolder, work: Path) -> np.ndarray:
@@ -95,7 +135,8 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
     total = sum(folder.speech[n].n_frames for n in todo)
     report = progress or (lambda frac: None)
     out.mkdir(parents=True, exist_ok=True)
-    job = (capture, work, keyframe_every, detector)
+    cameras = sorted({c for n in todo for c in folder.speech[n].cameras})
+    job = (capture, work, keyframe_every, detector, {c: takes_gain(folder, c) for c in cameras})
     workers = min(len(todo), workers or os.cpu_count() or 1)
     done = 0
     if workers <= 1:
@@ -167,8 +208,9 @@ def _context(work: Path) -> dict[str, Any]:
     return _CONTEXT
 
 
-def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector, name: str,
-                       key: str, report: Callable[[int], Any] | None = None) -> None:  # fmt: skip
+def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector,
+                       targets: dict[str, np.ndarray], name: str, key: str,
+                       report: Callable[[int], Any] | None = None) -> None:  # fmt: skip
     """Fit, crop and encode speech take ``name`` into ``<work>/speech/<name>.npz`` (written
     whole or not at all) with its ``key``."""
     from training.face_params import encode_frames
@@ -183,6 +225,10 @@ def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector
     if cache.is_file() and not np.allclose(load_fit(cache).shape, shape):
         cache.unlink()  # fitted with another shape: the dataset stage ran again
     fit = fit_capture_take(folder, take, frames, detector, ctx["template"], shape, cache)
+    for c in take.cameras:  # the crops read colours matched to the takes' (takes_gain)
+        gains = plate_gains(frames[c], folder.background(c)) / targets[c]
+        for i, g in enumerate(gains.astype(np.float32)):
+            frames[c][i] = np.clip(frames[c][i] * g + 0.5, 0, 255)
     vis, _ = take_visemes(take, take.n_frames, folder.fps)
     n = take.n_frames
     crops = Crops(ex, rects, every, reference_view(ex, fit, views_at(folder, frames, 0), 0))
