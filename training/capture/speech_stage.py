@@ -151,7 +151,7 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
 
         # spawned, not forked: the build's process has torch's thread pools running
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_one_thread) as pool:  # fmt: skip
+                                 initializer=_worker) as pool:  # fmt: skip
             futures = {pool.submit(encode_speech_take, *job, n, keys[n]): n for n in todo}
             for f in as_completed(futures):
                 f.result()
@@ -178,10 +178,20 @@ def _cached(path: Path) -> str | None:
         return str(z["key"])
 
 
-def _one_thread() -> None:
+def _worker() -> None:
+    """A worker's setup: one torch thread (the pool has a process per core), and on Linux it is
+    killed with the build's process, which it would otherwise outlive."""
+    import signal
+
     import torch
 
     torch.set_num_threads(1)
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 _CONTEXT: dict[str, Any] = {}
