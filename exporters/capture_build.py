@@ -150,6 +150,7 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
                 f"({state.doc['done'][stage]['seconds']} s)")  # fmt: skip
             continue
         say(f"[{k + 1}/{len(STAGES)}] {stage} ...")
+        state.redo(stage)  # what a stage that runs again feeds runs again too
         t0 = time.perf_counter()
         info = steps[stage]() or {}
         state.finish(stage, time.perf_counter() - t0, **info)
