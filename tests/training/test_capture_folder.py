@@ -208,3 +208,18 @@ def test_speech_takes_are_filmed_by_some_cameras_and_their_truth_kept_apart(shoo
     speech.root.rename(speech.root.with_name("take1"))
     with pytest.raises(CaptureError, match="have the names of takes"):
         CaptureFolder(d)
+
+
+def test_plate_gains_undo_another_sessions_exposure(shoot) -> None:
+    """A speech take 10 % brighter in red than its camera's clean plate is brought back."""
+    from training.capture.format import CaptureFolder as Folder
+    from training.capture.speech_stage import plate_gains
+
+    folder = Folder(shoot[0])
+    plate = folder.background("cam1").astype(np.float32)
+    frames = np.repeat(plate[None], 30, axis=0) * np.array([1.1, 1.0, 0.95], np.float32)
+    frames[:, 30:70, 30:70] = 20.0  # the actor, whose pixels must not count
+    gains = plate_gains(np.clip(frames, 0, 255).astype(np.uint8), plate.astype(np.uint8))
+    assert gains.shape == (30, 3)
+    np.testing.assert_allclose(gains, np.broadcast_to([1 / 1.1, 1.0, 1 / 0.95], (30, 3)),
+                               atol=0.02)
