@@ -11,8 +11,9 @@ evaluations the default's artifacts were scored with:
   labels, beside the same probe on an untrained encoder;
 * **transfer** (``animation_eval.transfer``): every shipped preset speaks the six evaluation
   sentences and a classifier of the truth windows' motion statistics names the style. A build's
-  presets have no names (no labels); each is named here after the hidden style most of its
-  k-means cluster's training windows have (``name_clusters``), the evaluator's naming;
+  presets are numbered clusters (no labels), whatever names ``--preset-name`` gave them; each
+  is named here after the hidden style most of its k-means cluster's training windows have
+  (``name_clusters``), the evaluator's naming, which it prints as ``--preset-name`` flags;
 * **renderer** (``render_eval.evaluate_set``): PSNR, SSIM and matte IoU of I_out on the
   validation frames of every camera, beside the raw raster composited by its binary mask.
 
@@ -44,18 +45,19 @@ from machine import machine_line, write_json  # noqa: E402
 
 
 def named_presets(work: Path, models, params, truth: Path) -> tuple[dict[str, np.ndarray], dict]:
-    """The shipped presets (``style-<i>``) under their evaluator names, and the naming."""
+    """The shipped presets under their evaluator names, and the naming: cluster
+    (``style-<i>``) -> evaluator name, whatever the build named the preset."""
     from training.evaluate.animation_eval import majority_labels, name_clusters
     from training.evaluate.hidden import load_hidden_styles
     from training.style_presets import find_presets
 
-    shipped = json.loads((work / "animation" / "presets.json").read_text())
-    z = {name: np.array(p["z_style"], np.float32) for name, p in shipped.items()}
-    # the build's clustering again (seeded): cluster i is preset style-<i + 1>
+    shipped = json.loads((work / "presets" / "presets.json").read_text())
+    z = {p["cluster"]: np.array(p["z_style"], np.float32) for p in shipped.values()}
+    # the build's clustering again (seeded): cluster i is the preset of "cluster" i + 1
     found = find_presets(models, params, k=len(z))
     styles = [str(s) for s in load_hidden_styles(truth, next(iter(params.x)))["styles"]]
     names = name_clusters(found.assign, majority_labels(truth, found.spans), styles, k=len(z))
-    return ({names[i]: z[f"style-{i + 1}"] for i in range(len(z))},
+    return ({names[i]: z[i + 1] for i in range(len(z))},
             {f"style-{i + 1}": names[i] for i in range(len(z))})
 
 
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="today's default's artifacts (their eval.json)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
-    for need in ("face/params.npz", "animation/presets.json", "renderer/renderer.json"):
+    for need in ("face/params.npz", "presets/presets.json", "renderer/renderer.json"):
         if not (args.work / need).is_file():
             print(f"error: {args.work / need} is missing; finish the build first "
                   "(avatar build resumes)", file=sys.stderr)
@@ -153,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     default = default_figures(args.artifacts)
     print(table(build, default))
     print(f"\npresets named by their clusters' hidden styles: {build['preset_names']}")
+    print("to ship those names: avatar build ... " + " ".join(
+        f"--preset-name {k}={v}" for k, v in build["preset_names"].items()))
     print("the animation model trained on (s): " + ", ".join(
         f"{k} {v:.0f}" for k, v in build["trained_on_s"].items()))
     print("not like the default's: no no-style ablation (avatar build trains none); the "

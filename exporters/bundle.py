@@ -80,14 +80,16 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
                  background: str | Path | None = None,
                  renderer_light: str | Path | None = "artifacts/renderer_light",
                  head: tuple[HeadModel, np.ndarray] | None = None,
-                 camera: PinholeCamera | None = None) -> BundleSources:
+                 camera: PinholeCamera | None = None,
+                 presets: str | Path | None = None) -> BundleSources:
     """The committed artifacts of the default avatar, as ``BundleSources`` (with the light
     quality tier when ``renderer_light`` holds one).
 
     ``head`` is (head model, atlas), by default the synthetic actor's (``training.head.build``);
     ``camera`` the serving camera, by default the synthetic rig's frontal one at ``size``;
     ``background`` is a plate PNG for a real capture, else the synthetic rig's frontal plate of
-    the cpu dataset (seed 2026).
+    the cpu dataset (seed 2026). ``presets`` is the presets JSON, by default the animation
+    folder's ``presets.json``.
     """
     from training.animation_infer import load_animation_models
     from training.data.rig import background_plate, frontal_camera
@@ -111,7 +113,7 @@ def load_sources(face: str | Path = "artifacts/face", animation: str | Path = "a
     camera = camera or default_camera
     plate = (np.asarray(Image.open(background).convert("RGB")) if background is not None
              else background_plate(front, size, 2026))
-    presets = json.loads((Path(animation) / "presets.json").read_text())
+    presets = json.loads(Path(presets or Path(animation) / "presets.json").read_text())
     metrics = {name: json.loads((Path(d) / "eval.json").read_text())
                for name, d in (("animation", animation), ("renderer", renderer))
                if (Path(d) / "eval.json").is_file()}

@@ -12,12 +12,13 @@ checkpoints, the fit from its per-take cache, the landmarks from theirs):
    face model into more training takes for the animation model
    (``training.capture.speech_stage``);
 5. ``animation``: priors, style encoder, animation net and 2D style VAE on the takes and the
-   speech takes, then the presets (k-means clusters of the training windows, named
-   ``style-1`` ... : a real capture has no style labels);
-6. ``renderer``: I_orig of every frame and camera, then the neural renderer;
-7. ``export``: every model to ONNX with parity checks, the bundle written, with the most frontal
+   speech takes;
+6. ``presets``: k-means clusters of the training windows, ``style-1`` ... (a real capture has
+   no style labels), under the names ``--preset-name`` gives them (``exporters.build_presets``);
+7. ``renderer``: I_orig of every frame and camera, then the neural renderer;
+8. ``export``: every model to ONNX with parity checks, the bundle written, with the most frontal
    capture camera as the serving camera and its clean plate as the background;
-8. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
+9. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
 
 The work folder (default ``<out>.build``) keeps what the stages make; the bundle is the only
 thing written to ``--out``. Configs (``BUILD_CONFIGS``): ``tiny`` for tests, ``cpu`` for an
@@ -35,12 +36,16 @@ from typing import Any
 
 import numpy as np
 
-STAGES = ("capture", "dataset", "face", "speech", "animation", "renderer", "export", "proof")
+from exporters.build_presets import build_presets, rename_presets
+
+STAGES = ("capture", "dataset", "face", "speech", "animation", "presets", "renderer", "export",
+          "proof")
 NEEDS = {"dataset": ("capture",), "face": ("dataset",), "speech": ("face",),
-         "animation": ("speech",), "renderer": ("face",), "export": ("animation", "renderer"),
-         "proof": ("export",)}  # fmt: skip
+         "animation": ("speech",), "presets": ("animation",), "renderer": ("face",),
+         "export": ("presets", "renderer"), "proof": ("export",)}  # fmt: skip
 """What each stage reads: a stage whose input changed is redone with everything that needs it
-(more speech takes redo the animation, not the renderer)."""
+(more speech takes redo the animation, not the renderer; new preset names redo the presets,
+the export and the proof)."""
 STATE = "state.json"
 
 
@@ -114,9 +119,14 @@ def _bar(desc: str, enabled: bool):
 
 def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "tiny",
                        work: str | Path | None = None, name: str | None = None,
-                       detector=None, progress: bool = True,
+                       preset_names: dict[str, str] | None = None, detector=None,
+                       progress: bool = True,
                        say: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
-    """Run (or resume) every stage (module docstring); returns the state document."""
+    """Run (or resume) every stage (module docstring); returns the state document.
+
+    ``preset_names`` maps clusters to names (``{"style-3": "happy"}``, checked by
+    ``build_presets.parse_preset_names``); None keeps the names an earlier run gave, unless the
+    animation model is trained again, whose clusters are new."""
     from training.capture.face_mesh import MediaPipeDetector
 
     if config not in BUILD_CONFIGS:
@@ -131,16 +141,36 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     state = _State(work, cfg, capture)
     detector = detector or MediaPipeDetector()
     name = name or out.name
+    found = state.doc["done"].get("presets", {})  # read before a redo forgets it
+    named = found.get("names")
+    if preset_names is not None and named is not None:  # refused before the state changes
+        rename_presets({f"style-{i + 1}": {"description": ""} for i in range(found["presets"])},
+                       preset_names)  # fmt: skip
     spoken = state.doc["done"].get("speech", {}).get("fingerprint")
     if spoken is not None and spoken != speech_fingerprint(capture):
-        say("the capture's speech takes changed: the speech stage and those that need it run "
-            "again")
+        say("the capture's speech takes (or how the speech stage calibrates them) changed: the "
+            "speech stage and those that need it run again")
         state.redo("speech")
+    if preset_names is not None and named is not None and preset_names != named:
+        say("the preset names changed: the presets, the export and the proof run again")
+        state.redo("presets")
+    names = preset_names if preset_names is not None else (named or {})
+    ran: list[str] = []
+
+    def presets() -> dict[str, Any]:
+        if preset_names is None and names and "animation" in ran:
+            say(f"the animation model was trained again, so its clusters are new: the names given "
+                f"earlier ({', '.join(f'{k}={v}' for k, v in names.items())}) are dropped; "
+                "watch the presets and name them again (--preset-name)")  # fmt: skip
+            return build_presets(work, training_params(work), cfg.presets, {})
+        return build_presets(work, training_params(work), cfg.presets, names)
+
     steps = {"capture": lambda: _capture(capture, detector),
              "dataset": lambda: _dataset(capture, work, cfg, detector, progress),
              "face": lambda: _face(work, cfg, progress),
              "speech": lambda: _speech(capture, work, cfg, detector, progress),
              "animation": lambda: _animation(work, cfg, progress),
+             "presets": presets,
              "renderer": lambda: _renderer(work, cfg, progress),
              "export": lambda: _export(work, out, name, cfg),
              "proof": lambda: _proof(out)}
@@ -153,6 +183,7 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         state.redo(stage)  # what a stage that runs again feeds runs again too
         t0 = time.perf_counter()
         info = steps[stage]() or {}
+        ran.append(stage)
         state.finish(stage, time.perf_counter() - t0, **info)
         say(f"[{k + 1}/{len(STAGES)}] {stage}: {time.perf_counter() - t0:.0f} s"
             + "".join(f", {key} {value}" for key, value in info.items()))
@@ -215,13 +246,15 @@ def _face(work: Path, cfg: BuildConfig, progress: bool):
 
 
 def speech_fingerprint(capture: Path) -> str:
-    """What the speech stage encoded: the capture's speech takes, their frames and cameras."""
+    """What the speech stage encoded: the capture's speech takes, their frames and cameras, and
+    how it calibrates them (``speech_calibration.CALIBRATION``)."""
     import hashlib
 
     from training.capture.format import CaptureFolder
+    from training.capture.speech_calibration import CALIBRATION
 
     takes = [[n, t.n_frames, t.cameras] for n, t in CaptureFolder(capture).speech.items()]
-    return hashlib.sha256(json.dumps(takes).encode()).hexdigest()[:16]
+    return hashlib.sha256(json.dumps([CALIBRATION, takes]).encode()).hexdigest()[:16]
 
 
 def _speech(capture: Path, work: Path, cfg: BuildConfig, detector, progress: bool):
@@ -258,13 +291,6 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     from training.animation_infer import load_animation_models
     from training.checkpoints import save_checkpoint
     from training.configs import animation_preset
-    from training.evaluate.face_eval import half_rounded
-    from training.style_presets import (
-        apply_strength,
-        find_presets,
-        script_visemes,
-        training_windows,
-    )
     from training.train_animation import train_animation
 
     params = training_params(work)
@@ -277,20 +303,6 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
     models, meta = load_animation_models(work / "animation-run")
     err = fp16_error(models, params)
     half = err <= FP16_TOLERANCE
-    shipped = {k: half_rounded(m) for k, m in models.items()} if half else models
-    found = find_presets(shipped, params, k=None,
-                         k_max=max(1, min(cfg.presets, len(training_windows(params)))))
-    k = len(found.z_style)
-    sizes = np.bincount(found.assign, minlength=k)
-    how = (f"k = {k} by the best silhouette, {found.silhouettes[k]:.3f}" if found.silhouettes
-           else "too few windows to choose k")
-    presets = {f"style-{i + 1}": {"z_style": [float(v) for v in found.z_style[i]],
-                                  "point_2d": [float(v) for v in found.point_2d[i]],
-                                  "description": f"k-means cluster {i + 1} of {sizes[i]} "
-                                                 f"training windows ({how}; unnamed: no style "
-                                                 "labels)"}
-               for i in range(k)}  # fmt: skip
-    presets = apply_strength(shipped, presets, script_visemes(params))
     out = work / "animation"
     out.mkdir(parents=True, exist_ok=True)
     weights = {f"{n}.{key}": v for n, m in models.items() for key, v in m.state_dict().items()}
@@ -298,9 +310,7 @@ def _animation(work: Path, cfg: BuildConfig, progress: bool):
         **{key: meta[key] for key in ("model", "config", "data_hash", "steps") if key in meta},
         "models": list(models), "weights_dtype": "float16" if half else "float32",
         "fp16_max_error_std": err}, dtype=torch.float16 if half else None)  # fmt: skip
-    (out / "presets.json").write_text(json.dumps(presets, indent=2) + "\n")
-    return {"presets": k, "silhouettes": {str(q): round(s, 3)
-                                          for q, s in found.silhouettes.items()}}
+    return {"weights": "float16" if half else "float32"}
 
 
 def _renderer(work: Path, cfg: BuildConfig, progress: bool):
@@ -354,7 +364,8 @@ def _export(work: Path, out: Path, name: str, cfg: BuildConfig):
     plate = work / "dataset" / "backgrounds" / f"{cam}.png"
     src = load_sources(work / "face", work / "animation", work / "renderer", size=cfg.size,
                        background=plate, renderer_light=None, head=ds.head(),
-                       camera=ds.cameras[cam])  # fmt: skip
+                       camera=ds.cameras[cam],
+                       presets=work / "presets" / "presets.json")  # fmt: skip
     report = write_bundle(replace(src, bank_window=longest_window(src.animation, src.params)),
                           out, name=name)
     return {"camera": cam, "megabytes": round(report["bytes"] / 1e6, 1)}

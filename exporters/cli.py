@@ -25,15 +25,25 @@ def _export(args: argparse.Namespace) -> int:
 
 def _build(args: argparse.Namespace) -> int:
     from avatar_runtime.errors import AvatarError
+    from exporters.build_presets import parse_preset_names
     from exporters.capture_build import build_from_capture
 
     if args.out.exists() and not (args.out / "manifest.json").is_file() and any(
             args.out.iterdir()):
         raise AvatarError(f"{args.out} exists and is not a bundle; choose a new --out")
+    names = parse_preset_names(args.preset_name) if args.preset_name is not None else None
     doc = build_from_capture(args.capture, args.out, config=args.config, work=args.work,
-                             name=args.name, progress=not args.no_progress)
+                             name=args.name, preset_names=names,
+                             progress=not args.no_progress)  # fmt: skip
     total = sum(s["seconds"] for s in doc["done"].values())
     print(f"built {args.out} from {args.capture} ({args.config}) in {total:.0f} s of stage time")
+    presets = doc["done"]["presets"]
+    unnamed = [f"style-{i + 1}" for i in range(presets["presets"])
+               if f"style-{i + 1}" not in presets["names"]]
+    if unnamed:
+        print(f"unnamed presets: {', '.join(unnamed)}; watch the avatar speak in each and name "
+              "them with --preset-name CLUSTER=NAME (only the presets, export and proof run "
+              "again)")  # fmt: skip
     return 0
 
 
@@ -59,5 +69,8 @@ def register(sub) -> None:
                    help="tiny (tests, minutes) or cpu (an avatar on 2 cores; docs/capture.md)")
     p.add_argument("--work", type=Path, help="the stages' work folder (default OUT.build)")
     p.add_argument("--name", help="the bundle's name (default: the --out folder's)")
+    p.add_argument("--preset-name", action="append", metavar="CLUSTER=NAME",
+                   help="name a style preset, e.g. style-3=happy (repeat for more; the one "
+                   "named neutral is the default style); the names are kept for later runs")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_build)

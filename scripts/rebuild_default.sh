@@ -9,7 +9,10 @@
 #   - the speech takes (more speech for the animation model, filmed by the front camera) are
 #     shot on until the capture holds SPEECH_TAKES of them (default below; raise it to add more:
 #     only the new ones are shot, fitted and encoded, and the animation stage is redone);
-#   - every stage after that resumes from the work folder as `avatar build` does.
+#   - every stage after that resumes from the work folder as `avatar build` does;
+#   - PRESET_NAMES="style-1=neutral style-2=happy ..." names the style presets (the names that
+#     benchmarks/eval_build.py prints from the hidden styles); a change redoes only the presets,
+#     the export and the proof.
 # Run it in the background (nohup scripts/rebuild_default.sh > runs/rebuild-default.log 2>&1 &);
 # `scripts/rebuild_default.sh --save` copies what the next machine needs back into builds/default/.
 set -euo pipefail
@@ -17,8 +20,10 @@ cd "$(dirname "$0")/.."
 CAPTURE=runs/default-capture
 WORK=runs/default-rebuilt.build
 SAVED=builds/default
-KEPT="face animation renderer"  # stage outputs small enough to commit (tens of MB in all)
+KEPT="face animation presets renderer"  # stage outputs small enough to commit (tens of MB in all)
 SPEECH_TAKES=${SPEECH_TAKES:-24}  # of 1600 frames (64 s) each
+NAMES=()
+for pair in ${PRESET_NAMES:-}; do NAMES+=(--preset-name "$pair"); done
 if [ "${1:-}" = "--save" ]; then
   mkdir -p "$SAVED/fit" "$SAVED/speech-fit"
   cp "$WORK"/fit/*.npz "$SAVED/fit/"
@@ -74,4 +79,5 @@ for stage, info in kept["done"].items():
 path.write_text(json.dumps(state, indent=1) + "\n")
 PY
 fi
-exec .venv/bin/avatar build "$CAPTURE" --out runs/default-rebuilt --config cpu --work "$WORK"
+exec .venv/bin/avatar build "$CAPTURE" --out runs/default-rebuilt --config cpu --work "$WORK" \
+  "${NAMES[@]}"

@@ -40,7 +40,7 @@ ALLOWED_EXTENSIONS = frozenset({".onnx", ".json", ".npz", ".png"})
 
 MAX_PATH_LENGTH = 255
 _SEGMENT = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
-_NAME = r"^[a-z0-9][a-z0-9_-]{0,63}$"
+NAME_PATTERN = r"^[a-z0-9][a-z0-9_-]{0,63}$"
 _SYMBOL = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 # Attribute docstrings feed the JSON schema (``Manifest.model_json_schema()``).
@@ -126,7 +126,7 @@ RelPath = Annotated[str, AfterValidator(_relpath)]
 OnnxPath = Annotated[RelPath, _suffix_is(".onnx")]
 NpzPath = Annotated[RelPath, _suffix_is(".npz")]
 PngPath = Annotated[RelPath, _suffix_is(".png")]
-Name = Annotated[str, Field(pattern=_NAME)]
+Name = Annotated[str, Field(pattern=NAME_PATTERN)]
 Size = Annotated[int, Field(ge=64, le=2048, multiple_of=2)]
 Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 Vec3 = tuple[float, float, float]

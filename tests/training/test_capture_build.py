@@ -81,6 +81,19 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
         assert x.shape == (SPEECH_FRAMES, 518) and np.isfinite(x).all()
         assert x[:, :512].std() > 0.1 and (vis > 0).mean() > 0.3  # it speaks
     assert not np.allclose(speech.x["speech1"], speech.x["speech2"])
+    # calibrated onto the takes' encoding by the mirror of take1 through cam1
+    from training.capture.speech_stage import calibrate
+
+    mirror = np.load(work / "speech" / "mirror" / "take1@cam1.npz")["x"].astype(np.float32)
+    raw = np.load(work / "speech" / "speech1.npz")["x"].astype(np.float32)
+    assert mirror.shape == (len(load_params(work / "face" / "params.npz").x["take1"]), 518)
+    assert np.allclose(speech.x["speech1"], calibrate(work, {"take1": mirror}).apply(raw),
+                       atol=5e-3, rtol=1e-3)  # params.npz holds float16
+    calibration = state["speech"]["calibration"]["cam1"]
+    for part, held in calibration["held_out_rmse_std"].items():  # never worse than none
+        assert held["calibrated"] <= held["raw"]
+        if calibration["lambdas"][part] is None:  # too few frames: the part is kept raw
+            assert held["calibrated"] == held["raw"]
     trained = training_params(work)
     assert set(trained.x) == {"take1", "speech1", "speech2"}
     assert trained.validation[0] == "take1"
@@ -94,20 +107,26 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
     every = BUILD_CONFIGS["tiny"].keyframe_every
     again = speech_params(root / "capture", work, keyframe_every=every,
                           detector=MediaPipeDetector(), workers=1)  # fmt: skip
-    assert again == {k: state["speech"][k] for k in ("takes", "frames", "fit_rms_px")}
+    assert {k: again[k] for k in ("takes", "frames", "fit_rms_px")} == {
+        k: state["speech"][k] for k in ("takes", "frames", "fit_rms_px")}
     assert np.array_equal(load_params(work / "speech" / "params.npz").x["speech1"],
                           speech.x["speech1"])  # fmt: skip
     with pytest.raises(AssertionError, match="was redone"):  # another keyframe spacing
         speech_params(root / "capture", work, keyframe_every=every + 1,
                       detector=MediaPipeDetector(), workers=1)  # fmt: skip
     assert not (work / "speech" / "params.npz").exists()  # no stale file is left to train on
+    monkeypatch.undo()  # the build's own spacing writes it again from the encoded takes
+    speech_params(root / "capture", work, keyframe_every=every, detector=MediaPipeDetector(),
+                  workers=1)  # fmt: skip
+    assert np.array_equal(load_params(work / "speech" / "params.npz").x["speech1"],
+                          speech.x["speech1"])  # fmt: skip
 
 
 def test_a_finished_build_resumes_without_redoing_a_stage(built, capsys):
     root, out, _ = built
     assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
                    "--no-progress"]) == 0
-    assert capsys.readouterr().out.count("done earlier") == 8
+    assert capsys.readouterr().out.count("done earlier") == 9
 
 
 def test_a_build_of_another_config_in_the_same_work_folder_is_refused(built, capsys):
@@ -261,15 +280,75 @@ def test_changed_speech_takes_redo_the_stages_that_need_them(built, monkeypatch,
     assert state["done"]["speech"]["fingerprint"] == capture_build.speech_fingerprint(
         root / "capture")
     state["done"]["speech"]["fingerprint"] = "another shoot"
+    state["done"]["presets"]["names"] = {"style-1": "calm"}
     path.write_text(json.dumps(state))
     ran = []
     for stage in ("speech", "animation", "export", "proof"):
         monkeypatch.setattr(capture_build, f"_{stage}", lambda *a, s=stage: ran.append(s))
+    monkeypatch.setattr(capture_build, "build_presets",
+                        lambda *a: ran.append(("presets", a[-1])) or {"presets": 2, "names": {}})
     try:
         assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
                        "--no-progress"]) == 0
-        assert ran == ["speech", "animation", "export", "proof"]
+        # the retrained model's clusters are new, so the names given earlier are dropped
+        assert ran == ["speech", "animation", ("presets", {}), "export", "proof"]
         printed = capsys.readouterr().out
-        assert "speech takes changed" in printed and printed.count("done earlier") == 4
+        assert "speech takes (or how" in printed and printed.count("done earlier") == 4
+        assert "names given earlier (style-1=calm) are dropped" in printed
     finally:
         path.write_text(kept)
+
+
+def test_presets_are_named_at_build_time_and_the_names_kept(built, capsys):
+    """Naming the clusters redoes the presets, the export and the proof alone; ``neutral`` is
+    the bundle's default style and the others' origin; a rerun keeps the names."""
+    from avatar_runtime import load_bundle
+
+    root, out, _ = built
+    work = out.with_name("actor1.build")
+    build = ["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+             "--no-progress"]
+    before = json.loads((work / "presets" / "presets.json").read_text())
+    assert set(load_bundle(out).manifest.styles) == set(before) == {"style-1", "style-2"}
+    assert avatar([*build, "--preset-name", "style-2=neutral"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("done earlier") == 6 and "unnamed presets: style-1;" in printed
+    manifest = load_bundle(out).manifest
+    assert set(manifest.styles) == {"style-1", "neutral"} and manifest.default_style == "neutral"
+    assert "named neutral at build time" in manifest.styles["neutral"].description
+    named = json.loads((work / "presets" / "presets.json").read_text())
+    assert named["neutral"]["cluster"] == 2
+    assert named["neutral"]["centre"] == before["style-2"]["centre"]  # the same cluster
+    assert "from neutral" in named["style-1"]["description"]  # pushed from it, not from zero
+
+    assert avatar([*build, "--preset-name", "style-9=happy"]) != 0
+    assert "has no preset style-9; its presets are style-1, style-2" in capsys.readouterr().err
+    assert avatar(build) == 0  # neither the bundle nor the names were touched
+    assert capsys.readouterr().out.count("done earlier") == 9
+    assert load_bundle(out).manifest.default_style == "neutral"
+
+
+@pytest.mark.parametrize("pairs, error", [
+    (["style-1"], "write CLUSTER=NAME"),
+    (["style-1=Happy"], "a preset name is"),
+    (["style-1=a", "style-1=b"], "names style-1 twice"),
+    (["style-1=happy", "style-2=happy"], "to two presets"),
+])  # fmt: skip
+def test_bad_preset_names_are_refused_before_any_work(pairs, error):
+    from avatar_runtime.errors import ParameterError
+    from exporters.build_presets import parse_preset_names
+
+    with pytest.raises(ParameterError, match=error):
+        parse_preset_names(pairs)
+
+
+def test_a_preset_name_another_preset_keeps_is_refused():
+    from avatar_runtime.errors import ParameterError
+    from exporters.build_presets import rename_presets
+
+    presets = {f"style-{i}": {"z_style": [0.0], "description": "c"} for i in (1, 2, 3)}
+    assert list(rename_presets(presets, {"style-3": "sad"})) == ["style-1", "style-2", "sad"]
+    with pytest.raises(ParameterError, match="style-2 would name two presets"):
+        rename_presets(presets, {"style-1": "style-2"})
+    assert list(rename_presets(presets, {"style-1": "style-2", "style-2": "style-1"})) == [
+        "style-2", "style-1", "style-3"]

@@ -17,13 +17,17 @@ parameters as it does the takes' (``face_params.encode_frames``). Per speech tak
    they see nothing (``dataset_stage.Crops``, the takes' extraction), with the footage's colours
    first matched to the takes' through the camera's clean plate (``takes_gain``): a speech take
    is another session, with another exposure and white balance;
-4. **Parameters**: both encoders' means with b, and the pose, (T, 518).
+4. **Parameters**: both encoders' means with b, and the pose, (T, 518);
+5. **Calibration** onto the takes' encoding (``speech_calibration``): every take is encoded
+   again the same way from the speech takes' cameras alone (its mirror), and a ridge map from
+   the mirrors to the takes' parameters is applied to the speech takes'.
 
 Each take's parameters go to ``<work>/speech/<take>.npz`` with a key of what made them (the
 capture, the take, the face model's weights, the shape, the keyframe spacing): an interrupted
 stage resumes after its last whole take, and a retrained face model redoes them all.
-``<work>/speech/params.npz`` holds every take in the ``face_params`` format without validation
-frames, which the animation stage adds to the takes' parameters (``merge_params``).
+The mirrors go to ``<work>/speech/mirror/`` the same way. ``<work>/speech/params.npz`` holds
+every speech take, calibrated, in the ``face_params`` format without validation frames, which
+the animation stage adds to the takes' parameters (``merge_params``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +52,7 @@ from training.capture.dataset_stage import (
 )
 from training.capture.format import CaptureError, CaptureFolder, CaptureTake
 from training.capture.landmarks import Detector
+from training.capture.speech_calibration import CALIBRATION, fit_calibration, mirror_name
 from training.capture.texture import TextureExtractor
 
 PARAMS = "params.npz"
@@ -98,6 +104,20 @@ def takes_gain(folder: CaptureFolder, camera: str) -> np.ndarray:
                     for t in folder.takes.values()], axis=0)  # fmt: skip
 
 
+def source_take(folder: CaptureFolder, name: str) -> CaptureTake:
+    """Speech take ``name``, or for a mirror (``take1@cam1``) the take seen by those cameras
+    alone."""
+    if "@" not in name:
+        return folder.speech[name]
+    take, cameras = name.split("@")
+    whole = folder.takes[take]
+    return replace(whole, name=name, videos={c: whole.videos[c] for c in cameras.split("+")})
+
+
+def _out(work: Path, name: str) -> Path:
+    return work / "speech" / ("mirror" if "@" in name else "") / f"{name}.npz"
+
+
 def held_shape(folder: CaptureFolder, work: Path) -> np.ndarray:
     """The actor's shape as the dataset stage fitted it on the first take (its fit cache)."""
     first = next(iter(folder.takes))
@@ -130,12 +150,15 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
         return {"takes": 0, "frames": 0}
     shape = held_shape(folder, work)
     face = b"".join((work / "face" / f"{r}.safetensors").read_bytes() for r in ("mouth", "eyes"))
-    keys = {n: _key(capture, t, face, shape, keyframe_every) for n, t in folder.speech.items()}
-    todo = [n for n, k in keys.items() if _cached(out / f"{n}.npz") != k]
-    total = sum(folder.speech[n].n_frames for n in todo)
+    sets = sorted({tuple(t.cameras) for t in folder.speech.values()})
+    takes = {n: source_take(folder, n) for n in
+             [*folder.speech, *(mirror_name(t, c) for c in sets for t in folder.takes)]}
+    keys = {n: _key(capture, t, face, shape, keyframe_every) for n, t in takes.items()}
+    todo = [n for n, k in keys.items() if _cached(_out(work, n)) != k]
+    total = sum(takes[n].n_frames for n in todo)
     report = progress or (lambda frac: None)
-    out.mkdir(parents=True, exist_ok=True)
-    cameras = sorted({c for n in todo for c in folder.speech[n].cameras})
+    (out / "mirror").mkdir(parents=True, exist_ok=True)
+    cameras = sorted({c for n in todo for c in takes[n].cameras})
     job = (capture, work, keyframe_every, detector, {c: takes_gain(folder, c) for c in cameras})
     workers = min(len(todo), workers or os.cpu_count() or 1)
     done = 0
@@ -144,7 +167,7 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
             at = done
             encode_speech_take(*job, name, keys[name],
                                lambda i, at=at: report((at + i) / total))  # fmt: skip
-            done += folder.speech[name].n_frames
+            done += takes[name].n_frames
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -155,19 +178,44 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
             futures = {pool.submit(encode_speech_take, *job, n, keys[n]): n for n in todo}
             for f in as_completed(futures):
                 f.result()
-                done += folder.speech[futures[f]].n_frames
+                done += takes[futures[f]].n_frames
                 report(done / total)
-    xs, visemes, rms = {}, {}, {}
-    for name in folder.speech:
-        with np.load(out / f"{name}.npz") as z:
+    got = {}
+    for name in takes:
+        with np.load(_out(work, name)) as z:
             if str(z["key"]) != keys[name]:
-                raise RuntimeError(f"{out / name}.npz changed while the stage ran")
-            xs[name], visemes[name] = z["x"].astype(np.float32), z["visemes"]
-            rms[name] = float(z["rms_px"])
-    digest = hashlib.sha256("".join(keys.values()).encode()).hexdigest()
+                raise RuntimeError(f"{_out(work, name)} changed while the stage ran")
+            got[name] = {k: z[k] for k in ("x", "visemes", "rms_px")}
+    calibrations = {cams: calibrate(work, {t: got[mirror_name(t, cams)]["x"]
+                                           for t in folder.takes}) for cams in sets}
+    xs = {n: calibrations[tuple(t.cameras)].apply(got[n]["x"].astype(np.float32))
+          for n, t in folder.speech.items()}  # fmt: skip
+    visemes = {n: got[n]["visemes"] for n in folder.speech}
+    digest = hashlib.sha256("".join([*keys.values(), CALIBRATION]).encode()).hexdigest()
     write_extra_params(out / PARAMS, xs, visemes, int(round(folder.fps)), digest)
     return {"takes": len(xs), "frames": sum(len(x) for x in xs.values()),
-            "fit_rms_px": round(float(np.mean(list(rms.values()))), 3)}  # fmt: skip
+            "fit_rms_px": round(float(np.mean([float(got[n]["rms_px"])
+                                               for n in folder.speech])), 3),
+            "calibration": {"+".join(c): {"lambdas": k.lambdas, "held_out_rmse_std": k.held_out}
+                            for c, k in calibrations.items()}}  # fmt: skip
+
+
+def calibrate(work: Path, mirrors: dict[str, np.ndarray]):
+    """The ``speech_calibration`` map from the takes' mirrors (take -> (T, 518)) to their
+    multi-view parameters (``<work>/face/params.npz``), the validation frames left out."""
+    from training.face_params import load_params
+
+    params = load_params(work / "face" / "params.npz")
+    val_take, val_n = params.validation
+    pairs = []
+    for take, single in mirrors.items():
+        multi = params.x[take]
+        if len(multi) != len(single):
+            raise RuntimeError(f"{take}: {len(single)} frames mirrored, {len(multi)} encoded "
+                               "by the face stage; the dataset and the capture differ")
+        skip = val_n if take == val_take else 0
+        pairs.append((single[skip:].astype(np.float32), multi[skip:].astype(np.float32)))
+    return fit_calibration(pairs)
 
 
 def _cached(path: Path) -> str | None:
@@ -229,7 +277,7 @@ def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector
     ex, rects = ctx["ex"], ctx["rects"]
     folder = CaptureFolder(capture)
     shape = held_shape(folder, work)
-    take = folder.speech[name]
+    take = source_take(folder, name)
     frames = {c: take.frames(c) for c in take.cameras}
     cache = work / "speech-fit" / f"{name}.npz"
     if cache.is_file() and not np.allclose(load_fit(cache).shape, shape):
@@ -239,7 +287,8 @@ def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector
         gains = plate_gains(frames[c], folder.background(c)) / targets[c]
         for i, g in enumerate(gains.astype(np.float32)):
             frames[c][i] = np.clip(frames[c][i] * g + 0.5, 0, 255)
-    vis, _ = take_visemes(take, take.n_frames, folder.fps)
+    # a mirror's visemes are the take's, which the dataset stage aligned
+    vis = np.zeros(0, np.int64) if "@" in name else take_visemes(take, take.n_frames, folder.fps)[0]
     n = take.n_frames
     crops = Crops(ex, rects, every, reference_view(ex, fit, views_at(folder, frames, 0), 0))
     tex = {r: np.empty((n, h, w, 3), np.uint8) for r, (_, _, w, h) in rects.items()}
@@ -250,7 +299,7 @@ def encode_speech_take(capture: Path, work: Path, every: int, detector: Detector
         if report is not None:
             report(i + 1)
     x = encode_frames(ctx["models"], tex["mouth"], tex["eyes"], fit.b, fit.pose)
-    path = work / "speech" / f"{name}.npz"
+    path = _out(work, name)
     np.savez(path.with_suffix(".partial.npz"), x=x.astype(np.float16), visemes=vis, key=key,
              rms_px=float(np.nanmean(fit.rms_px)))  # fmt: skip
     path.with_suffix(".partial.npz").replace(path)
