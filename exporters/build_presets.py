@@ -45,19 +45,29 @@ def parse_preset_names(pairs: list[str]) -> dict[str, str]:
     return names
 
 
-def rename_presets(presets: dict[str, dict], names: dict[str, str]) -> dict[str, dict]:
-    """``presets`` (keyed ``style-<i>``) with the clusters in ``names`` under their new names,
-    in cluster order; a cluster the build does not have, or a name that another preset keeps,
-    is refused with the build's cluster names."""
-    unknown = sorted(set(names) - set(presets))
+def cluster_names(k: int) -> list[str]:
+    """The unnamed presets of ``k`` clusters, in cluster order: ``style-1`` ... ``style-<k>``."""
+    return [f"style-{i + 1}" for i in range(k)]
+
+
+def check_preset_names(clusters: list[str], names: dict[str, str]) -> None:
+    """Refuse ``names`` for a build with these ``clusters``: a cluster it does not have, or a
+    name that another, unnamed preset keeps; the message lists the build's presets."""
+    unknown = sorted(set(names) - set(clusters))
     if unknown:
         raise ParameterError(f"--preset-name: this build has no preset {', '.join(unknown)}; "
-                             f"its presets are {', '.join(presets)}")  # fmt: skip
-    final = [names.get(n, n) for n in presets]
+                             f"its presets are {', '.join(clusters)}")  # fmt: skip
+    final = [names.get(n, n) for n in clusters]
     clash = sorted({n for n in final if final.count(n) > 1})
     if clash:
         raise ParameterError(f"--preset-name: {', '.join(clash)} would name two presets; name "
                              "the preset that has it too")  # fmt: skip
+
+
+def rename_presets(presets: dict[str, dict], names: dict[str, str]) -> dict[str, dict]:
+    """``presets`` (keyed ``style-<i>``) with the clusters in ``names`` under their new names,
+    in cluster order (``check_preset_names`` first)."""
+    check_preset_names(list(presets), names)
     out = {}
     for old, entry in presets.items():
         new = names.get(old, old)
@@ -84,12 +94,11 @@ def build_presets(work: Path, params, most: int, names: dict[str, str]) -> dict[
     sizes = np.bincount(found.assign, minlength=k)
     how = (f"k = {k} by the best silhouette, {found.silhouettes[k]:.3f}" if found.silhouettes
            else "too few windows to choose k")
-    presets = {f"style-{i + 1}": {"z_style": [float(v) for v in found.z_style[i]],
-                                  "point_2d": [float(v) for v in found.point_2d[i]],
-                                  "cluster": i + 1,
-                                  "description": f"k-means cluster {i + 1} of {sizes[i]} "
-                                                 f"training windows ({how})"}
-               for i in range(k)}  # fmt: skip
+    presets = {name: {"z_style": [float(v) for v in found.z_style[i]],
+                      "point_2d": [float(v) for v in found.point_2d[i]], "cluster": i + 1,
+                      "description": f"k-means cluster {i + 1} of {sizes[i]} training windows "
+                                     f"({how})"}
+               for i, name in enumerate(cluster_names(k))}  # fmt: skip
     presets = apply_strength(models, rename_presets(presets, names), script_visemes(params))
     out = work / "presets"
     out.mkdir(parents=True, exist_ok=True)

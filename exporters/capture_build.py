@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from exporters.build_presets import build_presets, rename_presets
+from exporters.build_presets import build_presets, check_preset_names, cluster_names
 
 STAGES = ("capture", "dataset", "face", "speech", "animation", "presets", "renderer", "export",
           "proof")
@@ -77,6 +77,15 @@ BUILD_CONFIGS = {
 }
 
 
+def dependents(stage: str) -> set[str]:
+    """``stage`` and every stage that needs it, directly or not (``NEEDS``)."""
+    gone = {stage}
+    for later in STAGES[STAGES.index(stage) + 1:]:
+        if gone & set(NEEDS.get(later, ())):
+            gone.add(later)
+    return gone
+
+
 class _State:
     """``state.json``: the finished stages with their seconds, for this config."""
 
@@ -97,10 +106,7 @@ class _State:
 
     def redo(self, stage: str) -> None:
         """Forget ``stage`` and every stage that needs it (``NEEDS``): their inputs changed."""
-        gone = {stage}
-        for later in STAGES[STAGES.index(stage) + 1:]:
-            if gone & set(NEEDS.get(later, ())):
-                gone.add(later)
+        gone = dependents(stage)
         self.doc["done"] = {k: v for k, v in self.doc["done"].items() if k not in gone}
 
     def finish(self, stage: str, seconds: float, **info: Any) -> None:
@@ -144,8 +150,7 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     found = state.doc["done"].get("presets", {})  # read before a redo forgets it
     named = found.get("names")
     if preset_names is not None and named is not None:  # refused before the state changes
-        rename_presets({f"style-{i + 1}": {"description": ""} for i in range(found["presets"])},
-                       preset_names)  # fmt: skip
+        check_preset_names(cluster_names(found["presets"]), preset_names)
     spoken = state.doc["done"].get("speech", {}).get("fingerprint")
     if spoken is not None and spoken != speech_fingerprint(capture):
         say("the capture's speech takes (or how the speech stage calibrates them) changed: the "
@@ -155,22 +160,13 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         say("the preset names changed: the presets, the export and the proof run again")
         state.redo("presets")
     names = preset_names if preset_names is not None else (named or {})
-    ran: list[str] = []
-
-    def presets() -> dict[str, Any]:
-        if preset_names is None and names and "animation" in ran:
-            say(f"the animation model was trained again, so its clusters are new: the names given "
-                f"earlier ({', '.join(f'{k}={v}' for k, v in names.items())}) are dropped; "
-                "watch the presets and name them again (--preset-name)")  # fmt: skip
-            return build_presets(work, training_params(work), cfg.presets, {})
-        return build_presets(work, training_params(work), cfg.presets, names)
 
     steps = {"capture": lambda: _capture(capture, detector),
              "dataset": lambda: _dataset(capture, work, cfg, detector, progress),
              "face": lambda: _face(work, cfg, progress),
              "speech": lambda: _speech(capture, work, cfg, detector, progress),
              "animation": lambda: _animation(work, cfg, progress),
-             "presets": presets,
+             "presets": lambda: build_presets(work, training_params(work), cfg.presets, names),
              "renderer": lambda: _renderer(work, cfg, progress),
              "export": lambda: _export(work, out, name, cfg),
              "proof": lambda: _proof(out)}
@@ -180,10 +176,15 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
                 f"({state.doc['done'][stage]['seconds']} s)")  # fmt: skip
             continue
         say(f"[{k + 1}/{len(STAGES)}] {stage} ...")
+        if preset_names is None and names and stage != "presets" and "presets" in dependents(
+                stage):  # the animation model trains again: its clusters are new
+            say(f"the {stage} stage runs again, so the style clusters will be new: the names "
+                f"given earlier ({', '.join(f'{k}={v}' for k, v in names.items())}) are dropped; "
+                "watch the presets and name them again (--preset-name)")  # fmt: skip
+            names = {}
         state.redo(stage)  # what a stage that runs again feeds runs again too
         t0 = time.perf_counter()
         info = steps[stage]() or {}
-        ran.append(stage)
         state.finish(stage, time.perf_counter() - t0, **info)
         say(f"[{k + 1}/{len(STAGES)}] {stage}: {time.perf_counter() - t0:.0f} s"
             + "".join(f", {key} {value}" for key, value in info.items()))

@@ -25,7 +25,7 @@ def _export(args: argparse.Namespace) -> int:
 
 def _build(args: argparse.Namespace) -> int:
     from avatar_runtime.errors import AvatarError
-    from exporters.build_presets import parse_preset_names
+    from exporters.build_presets import cluster_names, parse_preset_names
     from exporters.capture_build import build_from_capture
 
     if args.out.exists() and not (args.out / "manifest.json").is_file() and any(
@@ -38,8 +38,7 @@ def _build(args: argparse.Namespace) -> int:
     total = sum(s["seconds"] for s in doc["done"].values())
     print(f"built {args.out} from {args.capture} ({args.config}) in {total:.0f} s of stage time")
     presets = doc["done"]["presets"]
-    unnamed = [f"style-{i + 1}" for i in range(presets["presets"])
-               if f"style-{i + 1}" not in presets["names"]]
+    unnamed = [c for c in cluster_names(presets["presets"]) if c not in presets["names"]]
     if unnamed:
         print(f"unnamed presets: {', '.join(unnamed)}; watch the avatar speak in each and name "
               "them with --preset-name CLUSTER=NAME (only the presets, export and proof run "

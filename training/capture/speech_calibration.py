@@ -73,8 +73,8 @@ def _ridge(s: np.ndarray, m: np.ndarray, lam: float) -> np.ndarray:
     return np.linalg.solve(a.T @ a + np.diag(penalty), a.T @ m)
 
 
-def _rmse(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((a - b) ** 2)))
+def _mse(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.mean((a - b) ** 2))
 
 
 def fit_calibration(pairs: list[tuple[np.ndarray, np.ndarray]]) -> Calibration:
@@ -98,11 +98,11 @@ def fit_calibration(pairs: list[tuple[np.ndarray, np.ndarray]]) -> Calibration:
         s_in = np.concatenate([s for j, (s, _) in enumerate(folds) if j != k])
         m_in = np.concatenate([m for j, (_, m) in enumerate(folds) if j != k])
         for p, cols in PARTS.items():
-            raw[p] += _rmse(s_out[:, cols], m_out[:, cols]) ** 2 * len(s_out) / n
+            raw[p] += _mse(s_out[:, cols], m_out[:, cols]) * len(s_out) / n
         for lam in LAMBDAS:
             pred = np.c_[s_out, np.ones(len(s_out))] @ _ridge(s_in, m_in, lam)
             for p, cols in PARTS.items():
-                err[p][lam] += _rmse(pred[:, cols], m_out[:, cols]) ** 2 * len(s_out) / n
+                err[p][lam] += _mse(pred[:, cols], m_out[:, cols]) * len(s_out) / n
     s_all = np.concatenate([s for s, _ in folds])
     m_all = np.concatenate([m for _, m in folds])
     weights = np.zeros((519, 518))
