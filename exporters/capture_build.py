@@ -179,7 +179,7 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         if preset_names is None and names and stage != "presets" and "presets" in dependents(
                 stage):  # the animation model trains again: its clusters are new
             say(f"the {stage} stage runs again, so the style clusters will be new: the names "
-                f"given earlier ({', '.join(f'{k}={v}' for k, v in names.items())}) are dropped; "
+                f"given earlier ({', '.join(f'{c}={n}' for c, n in names.items())}) are dropped; "
                 "watch the presets and name them again (--preset-name)")  # fmt: skip
             names = {}
         state.redo(stage)  # what a stage that runs again feeds runs again too
