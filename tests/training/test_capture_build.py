@@ -94,6 +94,12 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
         assert held["calibrated"] <= held["raw"]
         if calibration["lambdas"][part] is None:  # too few frames: the part is kept raw
             assert held["calibrated"] == held["raw"]
+    from training.capture.speech_calibration import PARTS
+
+    for part, cols in PARTS.items():  # a part kept raw is left as encoded, the others mapped
+        kept = calibration["lambdas"][part] is None
+        assert np.allclose(speech.x["speech1"][:, cols], raw[:, cols], atol=5e-3,
+                           rtol=1e-3) == kept  # fmt: skip
     trained = training_params(work)
     assert set(trained.x) == {"take1", "speech1", "speech2"}
     assert trained.validation[0] == "take1"

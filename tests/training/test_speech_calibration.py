@@ -44,3 +44,14 @@ def test_one_take_is_held_out_by_halves_and_bad_pairs_are_refused():
     with pytest.raises(ValueError, match="too few frames"):
         fit_calibration([(s[:1], m[:1]), (s[1:2], m[1:2])])
     assert mirror_name("take1", ["cam0", "cam1"]) == "take1@cam0+cam1"
+
+
+def test_a_part_no_map_beats_keeps_the_raw_encoding():
+    """Where the single view already is the multi-view encoding, no penalty does better than
+    none on held-out takes, so every part is kept as it is."""
+    rng = np.random.default_rng(2)
+    pairs = [(m, m) for _, m in _takes(rng, 3, 200)]
+    cal = fit_calibration(pairs)
+    assert cal.lambdas == {part: None for part in PARTS}
+    assert np.allclose(cal.apply(pairs[0][0]), pairs[0][0], atol=1e-4)
+    assert all(h["calibrated"] == h["raw"] == 0.0 for h in cal.held_out.values())

@@ -114,7 +114,8 @@ def fit_calibration(pairs: list[tuple[np.ndarray, np.ndarray]]) -> Calibration:
             weights[:, cols] = _ridge(s_all, m_all[:, cols], best)
         else:  # the map does worse than none on held-out frames
             lambdas[p] = None
-            weights[cols, cols] = 1.0
+            at = np.arange(518)[cols]
+            weights[at, at] = 1.0  # the identity on this part's columns
         held[p] = {"raw": round(float(np.sqrt(raw[p])), 3),
                    "calibrated": round(float(np.sqrt(min(err[p][best], raw[p]))), 3)}
     return Calibration(mean, std, weights, lambdas, held)
