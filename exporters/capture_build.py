@@ -277,12 +277,23 @@ def _speech(capture: Path, work: Path, cfg: BuildConfig, detector, progress: boo
 
 def training_params(work: Path):
     """The animation model's training parameters: the takes' (``face/params.npz``) and the
-    speech takes' (``speech/params.npz``, where the capture has any)."""
+    speech takes' (``speech/params.npz``, where the capture has any). A missing
+    ``speech/params.npz`` the finished speech stage wrote is refused, not skipped."""
     from training.face_params import load_params, merge_params
 
     params = load_params(work / "face" / "params.npz")
     speech = work / "speech" / "params.npz"
-    return merge_params(params, load_params(speech)) if speech.is_file() else params
+    if speech.is_file():
+        return merge_params(params, load_params(speech))
+    state = work / "state.json"
+    done = json.loads(state.read_text())["done"] if state.is_file() else {}
+    if done.get("speech", {}).get("takes", 0):  # the stage encoded some: they must be used
+        from avatar_runtime.errors import AvatarError
+
+        raise AvatarError(f"{speech} is missing, but the speech stage encoded "
+                          f"{done['speech']['takes']} speech takes into it: rerun that stage "
+                          f"(delete \"speech\" from {state}'s \"done\" and build again)")
+    return params
 
 
 def _animation(work: Path, cfg: BuildConfig, progress: bool):

@@ -121,6 +121,10 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
         speech_params(root / "capture", work, keyframe_every=every + 1,
                       detector=MediaPipeDetector(), workers=1)  # fmt: skip
     assert not (work / "speech" / "params.npz").exists()  # no stale file is left to train on
+    from avatar_runtime.errors import AvatarError
+
+    with pytest.raises(AvatarError, match="params.npz is missing.*2 speech takes"):
+        training_params(work)  # nor are the takes left out of training without a word
     monkeypatch.undo()  # the build's own spacing writes it again from the encoded takes
     speech_params(root / "capture", work, keyframe_every=every, detector=MediaPipeDetector(),
                   workers=1)  # fmt: skip
