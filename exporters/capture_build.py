@@ -77,6 +77,15 @@ BUILD_CONFIGS = {
 }
 
 
+def needed(stage: str) -> set[str]:
+    """``stage`` and every stage it needs, directly or not (``NEEDS``)."""
+    want = {stage}
+    for earlier in reversed(STAGES[: STAGES.index(stage)]):
+        if any(earlier in NEEDS.get(s, ()) for s in want):
+            want.add(earlier)
+    return want
+
+
 def dependents(stage: str) -> set[str]:
     """``stage`` and every stage that needs it, directly or not (``NEEDS``)."""
     gone = {stage}
@@ -125,14 +134,16 @@ def _bar(desc: str, enabled: bool):
 
 def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "tiny",
                        work: str | Path | None = None, name: str | None = None,
-                       preset_names: dict[str, str] | None = None, detector=None,
-                       progress: bool = True,
+                       preset_names: dict[str, str] | None = None, target: str | None = None,
+                       detector=None, progress: bool = True,
                        say: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
     """Run (or resume) every stage (module docstring); returns the state document.
 
     ``preset_names`` maps clusters to names (``{"style-3": "happy"}``, checked by
     ``build_presets.parse_preset_names``); None keeps the names an earlier run gave, unless the
-    animation model is trained again, whose clusters are new."""
+    animation model is trained again, whose clusters are new. ``target`` runs only that stage
+    and the stages it needs (``needed``), then stops: ``target="renderer"`` trains the renderer
+    while the dataset it reads is on disk, before the speech and animation stages."""
     from training.capture.face_mesh import MediaPipeDetector
 
     if config not in BUILD_CONFIGS:
@@ -140,6 +151,11 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
 
         raise AvatarError(f"unknown build config {config!r}; choose one of "
                           f"{', '.join(BUILD_CONFIGS)}")  # fmt: skip
+    if target is not None and target not in STAGES:
+        from avatar_runtime.errors import AvatarError
+
+        raise AvatarError(f"unknown build stage {target!r}; choose one of {', '.join(STAGES)}")
+    wanted = needed(target) if target is not None else set(STAGES)
     cfg = BUILD_CONFIGS[config]
     capture, out = Path(capture), Path(out)
     work = Path(work) if work is not None else out.with_name(out.name + ".build")
@@ -174,6 +190,9 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         if state.done(stage):
             say(f"[{k + 1}/{len(STAGES)}] {stage}: done earlier "
                 f"({state.doc['done'][stage]['seconds']} s)")  # fmt: skip
+            continue
+        if stage not in wanted:
+            say(f"[{k + 1}/{len(STAGES)}] {stage}: not run ({target} does not need it)")
             continue
         say(f"[{k + 1}/{len(STAGES)}] {stage} ...")
         if preset_names is None and names and stage != "presets" and "presets" in dependents(

@@ -33,9 +33,13 @@ def _build(args: argparse.Namespace) -> int:
         raise AvatarError(f"{args.out} exists and is not a bundle; choose a new --out")
     names = parse_preset_names(args.preset_name) if args.preset_name is not None else None
     doc = build_from_capture(args.capture, args.out, config=args.config, work=args.work,
-                             name=args.name, preset_names=names,
+                             name=args.name, preset_names=names, target=args.target,
                              progress=not args.no_progress)  # fmt: skip
     total = sum(s["seconds"] for s in doc["done"].values())
+    if args.target is not None and "proof" not in doc["done"]:
+        print(f"ran what {args.target} needs ({total:.0f} s of stage time in all); build again "
+              "without --target to finish the bundle")  # fmt: skip
+        return 0
     print(f"built {args.out} from {args.capture} ({args.config}) in {total:.0f} s of stage time")
     presets = doc["done"]["presets"]
     unnamed = [c for c in cluster_names(presets["presets"]) if c not in presets["names"]]
@@ -47,7 +51,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    """Add ``export`` to the ``avatar`` subparsers."""
+    """Add ``export`` and ``build`` to the ``avatar`` subparsers."""
     p = sub.add_parser("export", help="build an avatar bundle from the trained artifacts")
     p.add_argument("--face", type=Path, default=Path("artifacts/face"))
     p.add_argument("--animation", type=Path, default=Path("artifacts/animation"))
@@ -71,5 +75,8 @@ def register(sub) -> None:
     p.add_argument("--preset-name", action="append", metavar="CLUSTER=NAME",
                    help="name a style preset, e.g. style-3=happy (repeat for more; the one "
                    "named neutral is the default style); the names are kept for later runs")
+    p.add_argument("--target", metavar="STAGE", help="run only this stage and the stages it "
+                   "needs, then stop (e.g. renderer: train it while the dataset is on disk, "
+                   "before the speech and animation stages; docs/capture.md has the stages)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_build)

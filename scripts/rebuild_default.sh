@@ -3,18 +3,24 @@
 # resumable across machines (docs/realism.md, "The rebuild"):
 #   - the shoot is redone where it is missing (seeded and deterministic, about 7 min on the EPYC);
 #   - what builds/default/ keeps is put back first: the per-take fits (the dataset stage then
-#     skips the fit, about 45 min on the EPYC) and the outputs of the finished face, animation
-#     and renderer stages with their state.json entries (those stages are then skipped; the
-#     dataset stage, which the face and renderer outputs need, is redone);
+#     skips the fit, about 45 min on the EPYC), the speech takes' fits and encodings (the speech
+#     stage reuses those whose key still matches: about 5 min a take each) and the outputs of
+#     the finished face, animation and renderer stages with their state.json entries (those
+#     stages are then skipped; the dataset stage, which the face and renderer outputs need, is
+#     redone);
 #   - the speech takes (more speech for the animation model, filmed by the front camera) are
 #     shot on until the capture holds SPEECH_TAKES of them (default below; raise it to add more:
 #     only the new ones are shot, fitted and encoded, and the animation stage is redone);
 #   - every stage after that resumes from the work folder as `avatar build` does;
+#   - TARGET=renderer runs only the stages the renderer needs (`avatar build --target`): on a
+#     fresh machine, train it while the dataset is on disk (SPEECH_TAKES=0 skips the speech
+#     shoot, which it does not need);
 #   - PRESET_NAMES="style-1=neutral style-2=happy ..." names the style presets (the names that
 #     benchmarks/eval_build.py prints from the hidden styles); a change redoes only the presets,
 #     the export and the proof.
 # Run it in the background (nohup scripts/rebuild_default.sh > runs/rebuild-default.log 2>&1 &);
-# `scripts/rebuild_default.sh --save` copies what the next machine needs back into builds/default/.
+# `scripts/rebuild_default.sh --save` copies what the next machine needs back into builds/default/,
+# with an unfinished trainer's last checkpoint (animation-run/, renderer-run/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CAPTURE=runs/default-capture
@@ -22,12 +28,19 @@ WORK=runs/default-rebuilt.build
 SAVED=builds/default
 KEPT="face animation presets renderer"  # stage outputs small enough to commit (tens of MB in all)
 SPEECH_TAKES=${SPEECH_TAKES:-24}  # of 1600 frames (64 s) each
-NAMES=()
-for pair in ${PRESET_NAMES:-}; do NAMES+=(--preset-name "$pair"); done
+ARGS=()
+for pair in ${PRESET_NAMES:-}; do ARGS+=(--preset-name "$pair"); done
+[ -n "${TARGET:-}" ] && ARGS+=(--target "$TARGET")
 if [ "${1:-}" = "--save" ]; then
-  mkdir -p "$SAVED/fit" "$SAVED/speech-fit"
+  mkdir -p "$SAVED/fit" "$SAVED/speech-fit" "$SAVED/speech-encoded/mirror"
   cp "$WORK"/fit/*.npz "$SAVED/fit/"
   cp "$WORK"/speech-fit/*.npz "$SAVED/speech-fit/" 2>/dev/null || true
+  # the encoded speech takes (their keys say whether a later build may reuse them)
+  for f in "$WORK"/speech/*.npz "$WORK"/speech/mirror/*.npz; do
+    case "$f" in */params.npz|*.partial.npz|*'*'*) continue ;; esac
+    sub=${f#"$WORK/speech/"}
+    cmp -s "$f" "$SAVED/speech-encoded/$sub" || cp "$f" "$SAVED/speech-encoded/$sub"
+  done
   .venv/bin/python - "$WORK" "$SAVED" $KEPT <<'PY'
 import json, shutil, sys
 from pathlib import Path
@@ -37,7 +50,14 @@ keep = {k: v for k, v in state["done"].items() if k in stages}
 for stage in keep:
     shutil.rmtree(saved / stage, ignore_errors=True)
     shutil.copytree(work / stage, saved / stage)
-(saved / "state.json").write_text(json.dumps({**state, "done": keep}, indent=1) + "\n")
+for stage in ("animation", "renderer"):  # an unfinished trainer's last checkpoint, to resume
+    run = f"{stage}-run"
+    shutil.rmtree(saved / run, ignore_errors=True)
+    if stage not in keep and (work / run).is_dir():
+        shutil.copytree(work / run, saved / run)
+        keep[run] = "resumable"
+done = {k: v for k, v in keep.items() if k in stages}
+(saved / "state.json").write_text(json.dumps({**state, "done": done}, indent=1) + "\n")
 print("saved:", ", ".join(["fit", *keep]))
 PY
   du -sh "$SAVED"/*
@@ -54,10 +74,11 @@ if [ "$SHOT" -lt "$SPEECH_TAKES" ]; then
   .venv/bin/avatar synth --config cpu --actor default --out "$CAPTURE" --append \
     --speech-takes $((SPEECH_TAKES - SHOT)) --speech-frames 1600
 fi
-mkdir -p "$WORK/fit" "$WORK/speech-fit"
-for kind in fit speech-fit; do
+mkdir -p "$WORK/fit" "$WORK/speech-fit" "$WORK/speech/mirror"
+for kind in fit speech-fit speech-encoded speech-encoded/mirror; do
+  into=${kind/speech-encoded/speech}
   for f in "$SAVED/$kind"/*.npz; do
-    [ -e "$f" ] && [ ! -e "$WORK/$kind/$(basename "$f")" ] && cp "$f" "$WORK/$kind/"
+    [ -e "$f" ] && [ ! -e "$WORK/$into/$(basename "$f")" ] && cp "$f" "$WORK/$into/"
   done
 done
 if [ -f "$SAVED/state.json" ]; then
@@ -70,6 +91,10 @@ path = work / "state.json"
 state = json.loads(path.read_text()) if path.is_file() else {**kept, "done": {}}
 if {k: state.get(k) for k in ("config", "capture")} != {k: kept[k] for k in ("config", "capture")}:
     sys.exit(f"{saved}/state.json is of another config or capture than {path}")
+for run in ("animation-run", "renderer-run"):
+    if (saved / run).is_dir() and not (work / run).is_dir():
+        shutil.copytree(saved / run, work / run)
+        print(f"restored the unfinished {run} from {saved}")
 for stage, info in kept["done"].items():
     if stage not in state["done"]:
         shutil.rmtree(work / stage, ignore_errors=True)
@@ -80,4 +105,4 @@ path.write_text(json.dumps(state, indent=1) + "\n")
 PY
 fi
 exec .venv/bin/avatar build "$CAPTURE" --out runs/default-rebuilt --config cpu --work "$WORK" \
-  "${NAMES[@]}"
+  "${ARGS[@]}"

@@ -309,6 +309,36 @@ def test_changed_speech_takes_redo_the_stages_that_need_them(built, monkeypatch,
         path.write_text(kept)
 
 
+def test_a_target_runs_only_the_stages_it_needs(built, monkeypatch, capsys):
+    from exporters import capture_build
+
+    root, out, _ = built
+    path = out.with_name("actor1.build") / "state.json"
+    kept = path.read_text()
+    state = json.loads(kept)
+    for stage in ("face", "speech", "renderer", "export", "proof"):
+        del state["done"][stage]
+    path.write_text(json.dumps(state))
+    ran = []
+    for stage in ("face", "speech", "animation", "renderer", "export", "proof"):
+        monkeypatch.setattr(capture_build, f"_{stage}", lambda *a, s=stage: ran.append(s))
+    try:
+        args = ["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+                "--no-progress", "--target"]
+        assert avatar([*args, "renderer"]) == 0
+        assert ran == ["face", "renderer"]  # not the speech stage, which the renderer does not need
+        printed = capsys.readouterr().out
+        assert "speech: not run (renderer does not need it)" in printed
+        assert "build again without --target" in printed
+        assert {"face", "renderer"} <= json.loads(path.read_text())["done"].keys()
+        assert "speech" not in json.loads(path.read_text())["done"]
+        assert avatar([*args, "rendering"]) != 0
+        assert "unknown build stage 'rendering'" in capsys.readouterr().err
+        assert ran == ["face", "renderer"]
+    finally:
+        path.write_text(kept)
+
+
 def test_presets_are_named_at_build_time_and_the_names_kept(built, capsys):
     """Naming the clusters redoes the presets, the export and the proof alone; ``neutral`` is
     the bundle's default style and the others' origin; a rerun keeps the names."""
