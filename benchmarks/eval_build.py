@@ -25,6 +25,9 @@ every camera of the capture.
 
     .venv/bin/python benchmarks/eval_build.py --work runs/default-rebuilt.build \\
         --truth runs/default-capture.truth [--json runs/eval-build.json]
+
+``--renderer-only`` scores the renderer alone, where its stage ran, and keeps the figures beside
+its weights for the full run on another machine (``RENDERER_FIGURES``).
 """
 
 from __future__ import annotations
@@ -84,19 +87,42 @@ def animation_figures(work: Path, truth: Path) -> dict[str, Any]:
     return {**result, "preset_names": naming, "trained_on_s": seconds}
 
 
+RENDERER_FIGURES = "eval_build.json"
+"""The renderer's figures, kept beside its weights (``<work>/renderer/``) with their hash: they
+read the dataset's frames and the render pairs, which a resumed build on a fresh machine no
+longer has once the renderer is done (``scripts/rebuild_default.sh`` keeps the renderer
+stage, not the dataset)."""
+
+
 def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
+    """``evaluate_set`` on the renderer's validation pairs, or the figures kept for these
+    weights (``RENDERER_FIGURES``)."""
+    import hashlib
+
     from training.configs import RendererTrainConfig, config_from_dict
     from training.data.dataset import CaptureDataset
     from training.evaluate.render_eval import evaluate_set
     from training.renderer_artifacts import validation_loader
     from training.train_renderer import load_renderer, split_pairs
 
+    kept = work / "renderer" / RENDERER_FIGURES
+    weights = hashlib.sha256(b"".join(f.read_bytes() for f in
+                                      sorted((work / "renderer").glob("*.safetensors"))))
+    if kept.is_file() and json.loads(kept.read_text())["weights_sha256"] == weights.hexdigest():
+        print(f"renderer figures: kept in {kept} for these weights", flush=True)
+        return json.loads(kept.read_text())["figures"]
+    if not (work / "pairs" / "pairs.json").is_file():
+        raise SystemExit(f"error: {work / 'pairs'} is missing and {kept} is not of these "
+                         "weights: the renderer is scored on its render pairs and the dataset's "
+                         "frames; run this where the renderer stage ran")  # fmt: skip
     ds = CaptureDataset(work / "dataset")
     model, meta = load_renderer(work / "renderer", "renderer")
     _, val = split_pairs(work / "pairs", ds, config_from_dict(RendererTrainConfig,
                                                              meta["config"]))  # fmt: skip
-
-    return evaluate_set({"ours": model}, validation_loader(val), len(val))
+    figures = evaluate_set({"ours": model}, validation_loader(val), len(val))
+    write_json(kept, {"weights_sha256": weights.hexdigest(), "machine": machine_line(),
+                      "figures": figures})  # fmt: skip
+    return figures
 
 
 def default_figures(artifacts: Path) -> dict[str, Any]:
@@ -138,7 +164,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--artifacts", type=Path, default=ROOT / "artifacts",
                    help="today's default's artifacts (their eval.json)")
     p.add_argument("--json", type=Path)
+    p.add_argument("--renderer-only", action="store_true",
+                   help="score the renderer alone and keep its figures beside its weights (run "
+                   "it where the renderer stage ran: it reads the render pairs and the frames)")
     args = p.parse_args(argv)
+    if args.renderer_only:
+        if not (args.work / "renderer" / "renderer.json").is_file():
+            print(f"error: {args.work / 'renderer'} is missing; run the renderer stage first "
+                  "(avatar build --target renderer)", file=sys.stderr)
+            return 1
+        print(machine_line(), flush=True)
+        figures = renderer_figures(args.work)
+        print(json.dumps(figures, indent=1))
+        return 0
     for need in ("face/params.npz", "presets/presets.json", "renderer/renderer.json"):
         if not (args.work / need).is_file():
             print(f"error: {args.work / need} is missing; finish the build first "

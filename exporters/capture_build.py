@@ -374,7 +374,7 @@ def serving_camera(ds) -> str:
     """The dataset camera that sees the actor most from the front, over the mean fitted pose."""
     from avatar_runtime.render.camera import rotation_matrix
 
-    poses = np.concatenate([t.pose for t in ds.takes()])
+    poses = np.concatenate([ds.take_params(n)["pose"] for n in ds.take_names])
     facing = rotation_matrix(poses[:, :3].mean(0)) @ np.array([0.0, 0.0, 1.0])
     centre = poses[:, 3:].mean(0)
     score = {}

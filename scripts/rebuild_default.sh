@@ -6,8 +6,10 @@
 #     skips the fit, about 45 min on the EPYC), the speech takes' fits and encodings (the speech
 #     stage reuses those whose key still matches: about 5 min a take each) and the outputs of
 #     the finished face, animation and renderer stages with their state.json entries (those
-#     stages are then skipped; the dataset stage, which the face and renderer outputs need, is
-#     redone);
+#     stages are then skipped). The dataset stage, which the face and renderer stages read, is
+#     redone until both are kept; from then on its head, cameras, plates and parameters
+#     (dataset-lite/, what the later stages read, a few MB) are kept instead, and neither the
+#     capture's detection nor the dataset stage runs again;
 #   - the speech takes (more speech for the animation model, filmed by the front camera) are
 #     shot on until the capture holds SPEECH_TAKES of them (default below; raise it to add more:
 #     only the new ones are shot, fitted and encoded, and the animation stage is redone);
@@ -57,6 +59,19 @@ for stage in ("animation", "renderer"):  # an unfinished trainer's last checkpoi
         shutil.copytree(work / run, saved / run)
         keep[run] = "resumable"
 done = {k: v for k, v in keep.items() if k in stages}
+lite = saved / "dataset-lite"
+shutil.rmtree(lite, ignore_errors=True)
+if {"face", "renderer"} <= done.keys():  # what is left reads the dataset's head, not its frames
+    data = work / "dataset"
+    files = ["dataset.json", "cameras.json", "backgrounds", "head", "textures",
+             *(f"takes/{t.name}/{f}" for t in (data / "takes").iterdir()
+               for f in ("params.npz", "phonemes.json"))]
+    for rel in files:
+        (lite / rel).parent.mkdir(parents=True, exist_ok=True)
+        (shutil.copytree if (data / rel).is_dir() else shutil.copy2)(data / rel, lite / rel)
+    done = {"capture": state["done"]["capture"], "dataset": {**state["done"]["dataset"],
+            "lite": True}, **done}
+    print("saved the dataset's head, cameras, plates and parameters (dataset-lite)")
 (saved / "state.json").write_text(json.dumps({**state, "done": done}, indent=1) + "\n")
 print("saved:", ", ".join(["fit", *keep]))
 PY
@@ -98,11 +113,15 @@ for run in ("animation-run", "renderer-run"):
 for stage, info in kept["done"].items():
     if stage not in state["done"]:
         shutil.rmtree(work / stage, ignore_errors=True)
-        shutil.copytree(saved / stage, work / stage)
+        if stage == "dataset":  # only its head and parameters: face and renderer are done
+            shutil.copytree(saved / "dataset-lite", work / stage)
+        elif stage != "capture":
+            shutil.copytree(saved / stage, work / stage)
         state["done"][stage] = info
         print(f"restored the {stage} stage from {saved}")
 path.write_text(json.dumps(state, indent=1) + "\n")
 PY
 fi
+[ -x .venv-landmarks/bin/python ] || make landmarks-env  # the detector's own environment
 exec .venv/bin/avatar build "$CAPTURE" --out runs/default-rebuilt --config cpu --work "$WORK" \
   "${ARGS[@]}"

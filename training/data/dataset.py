@@ -362,13 +362,18 @@ class CaptureDataset:
         head, atlas, _ = build_head()
         return head, atlas
 
-    def take(self, name: str) -> Take:
-        """Open take ``name``."""
+    def take_params(self, name: str) -> dict[str, np.ndarray]:
+        """Take ``name``'s per-frame parameters (``PARAM_KEYS``) alone, without its textures
+        and frames."""
         if name not in self.take_names:
             raise DatasetError(f"no take {name!r}; takes: {', '.join(self.take_names)}")
+        with np.load(self.root / "takes" / name / "params.npz", allow_pickle=False) as p:
+            return {k: p[k] for k in PARAM_KEYS}
+
+    def take(self, name: str) -> Take:
+        """Open take ``name``."""
+        params = self.take_params(name)
         d = self.root / "takes" / name
-        with np.load(d / "params.npz", allow_pickle=False) as p:
-            params = {k: p[k] for k in PARAM_KEYS}
         doc = json.loads((d / "phonemes.json").read_text())
         phonemes = [TimedPhoneme(x["phoneme"], x["start_s"], x["end_s"]) for x in doc["phonemes"]]
         return Take(
