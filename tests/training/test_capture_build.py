@@ -9,27 +9,7 @@ import numpy as np
 import pytest
 
 from avatar_runtime.cli import main as avatar
-
-SPEECH_FRAMES = 100
-
-
-@pytest.fixture(scope="module")
-def built(shoot, tmp_path_factory):
-    """The tiny shoot of actor 1, copied (the build caches landmarks in it) with two speech takes
-    of the front camera added, built to a bundle."""
-    from training.capture.synth import synth_speech
-    from training.data.build import get_config
-    from training.head.identity import DEV_ACTOR
-
-    capture, truth, _ = shoot
-    root = tmp_path_factory.mktemp("build")
-    shutil.copytree(capture, root / "capture")
-    synth_speech(get_config("tiny"), DEV_ACTOR, root / "capture", (SPEECH_FRAMES,) * 2,
-                 truth=root / "speech.truth", progress=False)  # fmt: skip
-    out = root / "avatars" / "actor1"
-    assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
-                   "--no-progress"]) == 0
-    return root, out, truth
+from tests.training.conftest import SPEECH_FRAMES
 
 
 def test_the_build_goes_through_every_stage_from_the_capture_alone(built):
@@ -393,30 +373,3 @@ def test_a_preset_name_another_preset_keeps_is_refused():
     assert list(rename_presets(presets, {"style-1": "style-2", "style-2": "style-1"})) == [
         "style-2", "style-1", "style-3"]
 
-
-def test_the_renderer_figures_are_kept_for_a_machine_without_the_dataset(built, tmp_path,
-                                                                         capsys):
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-    import eval_build
-
-    _, out, _ = built
-    work = tmp_path / "work"
-    for part in ("dataset", "pairs", "renderer"):
-        shutil.copytree(out.with_name("actor1.build") / part, work / part)
-    args = ["--work", str(work), "--truth", str(tmp_path), "--renderer-only"]
-    assert eval_build.main(args) == 0
-    kept = json.loads((work / "renderer" / eval_build.RENDERER_FIGURES).read_text())
-    assert {"ours", "raster"} <= kept["figures"].keys()
-    assert kept["figures"]["ours"]["psnr"] > 0
-    shutil.rmtree(work / "pairs")  # as on a fresh machine that restored the renderer stage
-    capsys.readouterr()
-    assert eval_build.main(args) == 0
-    assert "kept in" in capsys.readouterr().out
-    assert eval_build.renderer_figures(work) == kept["figures"]
-    kept["weights_sha256"] = "of other weights"
-    (work / "renderer" / eval_build.RENDERER_FIGURES).write_text(json.dumps(kept))
-    with pytest.raises(SystemExit, match="pairs is missing"):
-        eval_build.renderer_figures(work)

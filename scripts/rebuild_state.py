@@ -1,0 +1,129 @@
+"""What ``scripts/rebuild_default.sh`` keeps of the default's rebuild between machines, and how it
+is put back (docs/realism.md, "The rebuild").
+
+    python scripts/rebuild_state.py save WORK SAVED     # WORK -> SAVED (builds/default)
+    python scripts/rebuild_state.py restore WORK SAVED  # SAVED -> WORK; exit 3: dataset first
+
+``save`` keeps the finished stages small enough to commit (``KEPT``) with their ``state.json``
+entries, an unfinished trainer's last checkpoint, and, once the face and renderer stages are
+kept (nothing later reads a frame), the dataset's head, cameras, plates and per-take parameters
+(``dataset-lite/``). The per-take fits and the speech takes' encodings are the shell script's.
+
+``restore`` puts back a kept stage only once the stages it needs are done (``needed``): a stage
+that runs again makes ``avatar build`` forget every stage that needs it, so a face model put
+back before the dataset stage ran would be trained again. A kept face or renderer is put back
+only if the dataset it was trained on has the content hash of the work folder's dataset (the
+shoot and the dataset stage are deterministic: a fresh machine makes the same bytes). It exits
+3 when the dataset stage has to run first; run it again after that.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from exporters.capture_build import STAGES, needed  # noqa: E402
+
+KEPT = ("face", "speech", "animation", "presets", "renderer")
+"""Stages whose outputs are small enough to commit (the speech stage's: its params.npz)."""
+RUNS = ("animation", "renderer")
+"""Trainers whose unfinished run (``<stage>-run/``) is kept, to resume."""
+LITE = ("dataset.json", "cameras.json", "backgrounds", "head", "textures")
+DATA_HASHED = {"face": "mouth.json", "renderer": "renderer.json"}
+"""The kept stages trained on the dataset, and the meta that names its content hash."""
+
+
+def _copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    (shutil.copytree if src.is_dir() else shutil.copy2)(src, dst)
+
+
+def save(work: Path, saved: Path) -> None:
+    state = json.loads((work / "state.json").read_text())
+    done = {k: v for k, v in state["done"].items() if k in KEPT}
+    for stage in KEPT:
+        shutil.rmtree(saved / stage, ignore_errors=True)
+    for stage in done:
+        if stage == "speech":  # its per-take encodings are kept apart (speech-encoded/)
+            _copy(work / stage / "params.npz", saved / stage / "params.npz")
+        else:
+            _copy(work / stage, saved / stage)
+    said = list(done)
+    for stage in RUNS:
+        run = f"{stage}-run"
+        shutil.rmtree(saved / run, ignore_errors=True)
+        if stage not in done and (work / run).is_dir():
+            _copy(work / run, saved / run)
+            said.append(f"{run} (unfinished)")
+    shutil.rmtree(saved / "dataset-lite", ignore_errors=True)
+    if {"face", "renderer"} <= done.keys():
+        data = work / "dataset"
+        takes = [f"takes/{t.name}/{f}" for t in sorted((data / "takes").iterdir())
+                 for f in ("params.npz", "phonemes.json")]  # fmt: skip
+        for rel in [*LITE, *takes]:
+            _copy(data / rel, saved / "dataset-lite" / rel)
+        done = {"capture": state["done"]["capture"],
+                "dataset": {**state["done"]["dataset"], "lite": True}, **done}
+        said.append("dataset-lite")
+    (saved / "state.json").write_text(json.dumps({**state, "done": done}, indent=1) + "\n")
+    print("saved:", ", ".join(said))
+
+
+def _data_hash(work: Path) -> str:
+    from training.data.dataset import CaptureDataset
+
+    return CaptureDataset(work / "dataset").content_hash
+
+
+def restore(work: Path, saved: Path) -> int:
+    kept = json.loads((saved / "state.json").read_text())
+    work.mkdir(parents=True, exist_ok=True)
+    path = work / "state.json"
+    state = json.loads(path.read_text()) if path.is_file() else {**kept, "done": {}}
+    if {k: state.get(k) for k in ("config", "capture")} != {k: kept[k] for k in ("config",
+                                                                                "capture")}:
+        sys.exit(f"{saved}/state.json is of another config or capture than {path}")
+    done = state["done"]
+    for stage in RUNS:
+        run = f"{stage}-run"
+        if (saved / run).is_dir() and not (work / run).is_dir():
+            _copy(saved / run, work / run)
+            print(f"restored the unfinished {run} from {saved}")
+    if "dataset" not in done and kept["done"].get("dataset", {}).get("lite"):
+        shutil.rmtree(work / "dataset", ignore_errors=True)
+        _copy(saved / "dataset-lite", work / "dataset")
+        done.update(capture=kept["done"]["capture"], dataset=kept["done"]["dataset"])
+        print(f"restored the dataset's head, cameras, plates and parameters from {saved}")
+    waiting = []
+    for stage in (s for s in STAGES if s in kept["done"] and s not in done):
+        if not needed(stage) - {stage} <= done.keys():
+            waiting.append(stage)
+            continue
+        meta = DATA_HASHED.get(stage)
+        if meta is not None:
+            trained_on = json.loads((saved / stage / meta).read_text())["data_hash"]
+            if trained_on != _data_hash(work):
+                print(f"the kept {stage} stage was trained on another dataset: it runs again")
+                continue
+        if stage == "speech":  # beside the per-take encodings the shell script put back
+            _copy(saved / stage / "params.npz", work / stage / "params.npz")
+        else:
+            shutil.rmtree(work / stage, ignore_errors=True)
+            _copy(saved / stage, work / stage)
+        done[stage] = kept["done"][stage]
+        print(f"restored the {stage} stage from {saved}")
+    path.write_text(json.dumps(state, indent=1) + "\n")
+    if waiting:
+        print(f"kept but not yet restored: {', '.join(waiting)} (the dataset stage runs first)")
+        return 3
+    return 0
+
+
+if __name__ == "__main__":
+    command, work, saved = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
+    sys.exit(save(work, saved) if command == "save" else restore(work, saved))

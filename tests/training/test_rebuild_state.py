@@ -1,0 +1,98 @@
+"""The default's rebuild between machines (``scripts/rebuild_state.py``,
+``benchmarks/eval_build.py --renderer-only``), on the tiny build: what is kept, what a fresh work
+folder gets back and when, and that the kept parts finish the bundle without the dataset."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from avatar_runtime.cli import main as avatar
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(ROOT / "scripts"), str(ROOT / "benchmarks")]
+
+import eval_build  # noqa: E402
+import rebuild_state  # noqa: E402
+
+
+def _work(built) -> Path:
+    return built[1].with_name("actor1.build")
+
+
+def test_a_fresh_work_folder_finishes_the_bundle_from_the_kept_stages(built, tmp_path, capsys):
+    root, _, _ = built
+    saved, work = tmp_path / "saved", tmp_path / "work"
+    rebuild_state.save(_work(built), saved)
+    assert (saved / "speech" / "params.npz").is_file()
+    assert not list((saved / "dataset-lite").rglob("*.npy"))  # no frames, masks or textures
+    assert json.loads((saved / "state.json").read_text())["done"]["dataset"]["lite"]
+    assert rebuild_state.restore(work, saved) == 0
+    done = json.loads((work / "state.json").read_text())["done"]
+    assert list(done) == ["capture", "dataset", "face", "speech", "animation", "presets",
+                          "renderer"]  # fmt: skip
+    capsys.readouterr()
+    out = tmp_path / "actor1"
+    assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+                   "--work", str(work), "--no-progress"]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert printed.count("done earlier") == 7 and "[9/9] proof: " in printed
+    assert (out / "manifest.json").is_file()
+
+
+def test_a_kept_face_waits_for_the_dataset_it_was_trained_on(built, tmp_path, capsys):
+    built_work = _work(built)
+    saved, work = tmp_path / "saved", tmp_path / "work"
+    state = json.loads((built_work / "state.json").read_text())
+    copy = tmp_path / "unfinished"
+    for part in ("face", "dataset"):
+        shutil.copytree(built_work / part, copy / part)
+    done = {k: state["done"][k] for k in ("capture", "dataset", "face")}
+    (copy / "state.json").write_text(json.dumps({**state, "done": done}))
+    rebuild_state.save(copy, saved)  # no renderer yet: the dataset is not kept
+    assert not (saved / "dataset-lite").exists()
+    assert rebuild_state.restore(work, saved) == 3  # the dataset stage runs first
+    assert json.loads((work / "state.json").read_text())["done"] == {}
+    assert not (work / "face").exists()
+    # the dataset stage made other bytes: the kept face is not put back
+    shutil.copytree(built_work / "dataset", work / "dataset")
+    (work / "state.json").write_text(json.dumps({**state, "done": {
+        k: state["done"][k] for k in ("capture", "dataset")}}))  # fmt: skip
+    manifest = work / "dataset" / "dataset.json"
+    doc = json.loads(manifest.read_text())
+    doc["files"] = {**doc["files"], "other.npy": {"size": 1, "sha256": "0"}}
+    manifest.write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert rebuild_state.restore(work, saved) == 0
+    assert "trained on another dataset" in capsys.readouterr().out
+    assert "face" not in json.loads((work / "state.json").read_text())["done"]
+    # the same bytes: it is
+    shutil.copy2(built_work / "dataset" / "dataset.json", manifest)
+    assert rebuild_state.restore(work, saved) == 0
+    assert "face" in json.loads((work / "state.json").read_text())["done"]
+    assert (work / "face" / "mouth.json").is_file()
+
+
+def test_the_renderer_figures_are_kept_for_a_machine_without_the_dataset(built, tmp_path,
+                                                                         capsys):
+    work = tmp_path / "work"
+    for part in ("dataset", "pairs", "renderer"):
+        shutil.copytree(_work(built) / part, work / part)
+    args = ["--work", str(work), "--truth", str(tmp_path), "--renderer-only"]
+    assert eval_build.main(args) == 0
+    kept = json.loads((work / "renderer" / eval_build.RENDERER_FIGURES).read_text())
+    assert {"ours", "raster"} <= kept["figures"].keys()
+    assert kept["figures"]["ours"]["psnr"] > 0
+    shutil.rmtree(work / "pairs")  # as on a fresh machine that restored the renderer stage
+    capsys.readouterr()
+    assert eval_build.main(args) == 0
+    assert "kept in" in capsys.readouterr().out
+    assert eval_build.renderer_figures(work) == kept["figures"]
+    kept["weights_sha256"] = "of other weights"
+    (work / "renderer" / eval_build.RENDERER_FIGURES).write_text(json.dumps(kept))
+    with pytest.raises(SystemExit, match="pairs is missing"):
+        eval_build.renderer_figures(work)
