@@ -108,9 +108,10 @@ def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
     kept = work / "renderer" / RENDERER_FIGURES
     weights = hashlib.sha256(b"".join(f.read_bytes() for f in
                                       sorted((work / "renderer").glob("*.safetensors"))))
-    if kept.is_file() and json.loads(kept.read_text())["weights_sha256"] == weights.hexdigest():
+    doc = json.loads(kept.read_text()) if kept.is_file() else {}
+    if doc.get("weights_sha256") == weights.hexdigest():
         print(f"renderer figures: kept in {kept} for these weights", flush=True)
-        return json.loads(kept.read_text())["figures"]
+        return doc["figures"]
     if not (work / "pairs" / "pairs.json").is_file():
         raise SystemExit(f"error: {work / 'pairs'} is missing and {kept} is not of these "
                          "weights: the renderer is scored on its render pairs and the dataset's "
