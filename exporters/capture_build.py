@@ -28,6 +28,7 @@ avatar on the 2-core machine (docs/capture.md has its wall time).
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -172,6 +173,11 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         say("the capture's speech takes (or how the speech stage calibrates them) changed: the "
             "speech stage and those that need it run again")
         state.redo("speech")
+    rendered = state.doc["done"].get("renderer", {})
+    if rendered and rendered.get("pairs") != _pairs_format():
+        say("the render pairs' format changed (the captured frames are colour-calibrated now): "
+            "the renderer stage and those that need it run again")
+        state.redo("renderer")
     if preset_names is not None and named is not None and preset_names != named:
         say("the preset names changed: the presets, the export and the proof run again")
         state.redo("presets")
@@ -208,6 +214,12 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         say(f"[{k + 1}/{len(STAGES)}] {stage}: {time.perf_counter() - t0:.0f} s"
             + "".join(f", {key} {value}" for key, value in info.items()))
     return state.doc
+
+
+def _pairs_format() -> str:
+    from training.data.render_pairs import PAIRS_FORMAT
+
+    return PAIRS_FORMAT
 
 
 def _capture(capture: Path, detector) -> dict[str, Any]:
@@ -349,16 +361,24 @@ def _renderer(work: Path, cfg: BuildConfig, progress: bool):
 
     from training.checkpoints import save_checkpoint
     from training.configs import renderer_preset
-    from training.data.render_pairs import build_render_pairs
+    from training.data.dataset import sha256_file
+    from training.data.render_pairs import PAIRS_FORMAT, build_render_pairs
     from training.renderer_artifacts import FP16_TOLERANCE, fp16_error
     from training.train_renderer import load_renderer, train_renderer
 
     data, pairs = work / "dataset", work / "pairs"
-    if not (pairs / "pairs.json").is_file():
+    made = pairs / "pairs.json"
+    doc = json.loads(made.read_text()) if made.is_file() else {}
+    # pairs of an older format or other face parameters are drawn again, and the run on them
+    # starts again; missing pairs are drawn (the same bytes) and an unfinished run resumes
+    fresh = doc != {} and (doc.get("format") != PAIRS_FORMAT or doc.get("face_params_sha256")
+                           != sha256_file(work / "face" / "params.npz"))
+    if fresh or not doc:
+        shutil.rmtree(pairs, ignore_errors=True)
         build_render_pairs(data, work / "face", pairs, heldout=False, progress=progress)
     metrics = train_renderer(data, pairs, work / "renderer-run",
                              renderer_preset(cfg.renderer_preset, **(cfg.renderer or {})),
-                             progress=progress)  # fmt: skip
+                             fresh=fresh, progress=progress)  # fmt: skip
     model, meta = load_renderer(work / "renderer-run")
     probe = np.load(next(pairs.glob("*/iorig_*.npy")), mmap_mode="r")[:8]
     err16 = fp16_error(model, np.asarray(probe))
@@ -367,31 +387,18 @@ def _renderer(work: Path, cfg: BuildConfig, progress: bool):
     keep["weights_dtype"] = "float16" if dtype else "float32"
     save_checkpoint(work / "renderer", "renderer",
                     {f"net.{k}": v for k, v in model.state_dict().items()}, keep, dtype=dtype)
-    return {"psnr": round(metrics["psnr"], 2), "matte_iou": round(metrics["iou"], 4)}
-
-
-def serving_camera(ds) -> str:
-    """The dataset camera that sees the actor most from the front, over the mean fitted pose."""
-    from avatar_runtime.render.camera import rotation_matrix
-
-    poses = np.concatenate([ds.take_params(n)["pose"] for n in ds.take_names])
-    facing = rotation_matrix(poses[:, :3].mean(0)) @ np.array([0.0, 0.0, 1.0])
-    centre = poses[:, 3:].mean(0)
-    score = {}
-    for name, cam in ds.cameras.items():
-        eye = -cam.rotation.T @ cam.translation
-        to_cam = (eye - centre) / np.linalg.norm(eye - centre)
-        score[name] = float(to_cam @ facing)
-    return max(score, key=score.get)
+    return {"psnr": round(metrics["psnr"], 2), "matte_iou": round(metrics["iou"], 4),
+            "pairs": PAIRS_FORMAT}
 
 
 def _export(work: Path, out: Path, name: str, cfg: BuildConfig):
     from exporters.bundle import load_sources, write_bundle
+    from training.data.colour_gains import frontal_camera
     from training.data.dataset import CaptureDataset
     from training.motion_bank import longest_window
 
     ds = CaptureDataset(work / "dataset")
-    cam = serving_camera(ds)
+    cam = frontal_camera(ds)  # the renderer's colours are this camera's too
     plate = work / "dataset" / "backgrounds" / f"{cam}.png"
     src = load_sources(work / "face", work / "animation", work / "renderer", size=cfg.size,
                        background=plate, renderer_light=None, head=ds.head(),

@@ -13,8 +13,10 @@ kept (nothing later reads a frame), the dataset's head, cameras, plates and per-
 that runs again makes ``avatar build`` forget every stage that needs it, so a face model put
 back before the dataset stage ran would be trained again. A kept face or renderer is put back
 only if the dataset it was trained on has the content hash of the work folder's dataset (the
-shoot and the dataset stage are deterministic: a fresh machine makes the same bytes). It exits
-3 when the dataset stage has to run first; run it again after that.
+shoot and the dataset stage are deterministic: a fresh machine makes the same bytes), and a
+kept renderer only if it was trained on render pairs of today's format (``PAIRS_FORMAT``;
+otherwise it trains again, and the dataset's frames are made again for it). It exits 3 when
+the dataset stage has to run first; run it again after that.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from exporters.capture_build import STAGES, needed  # noqa: E402
+from training.data.render_pairs import PAIRS_FORMAT  # noqa: E402
 
 KEPT = ("face", "speech", "animation", "presets", "renderer")
 """Stages whose outputs are small enough to commit (the speech stage's: its params.npz)."""
@@ -89,6 +92,13 @@ def restore(work: Path, saved: Path) -> int:
                                                                                 "capture")}:
         sys.exit(f"{saved}/state.json is of another config or capture than {path}")
     done = state["done"]
+    rendered = kept["done"].get("renderer")
+    if rendered is not None and rendered.get("pairs") != PAIRS_FORMAT:
+        print(f"the kept renderer was trained on render pairs older than {PAIRS_FORMAT}: it "
+              "runs again, on the dataset's frames")  # fmt: skip
+        # nor the dataset's head and parameters: the frames are needed again
+        kept["done"] = {k: v for k, v in kept["done"].items()
+                        if k not in ("renderer", "capture", "dataset")}  # fmt: skip
     for stage in RUNS:
         run = f"{stage}-run"
         if (saved / run).is_dir() and not (work / run).is_dir():

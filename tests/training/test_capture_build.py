@@ -373,3 +373,54 @@ def test_a_preset_name_another_preset_keeps_is_refused():
     assert list(rename_presets(presets, {"style-1": "style-2", "style-2": "style-1"})) == [
         "style-2", "style-1", "style-3"]
 
+
+
+def test_the_render_pairs_are_calibrated_to_the_served_cameras_colours(built):
+    from training.data.colour_gains import frame_ratios
+    from training.data.dataset import CaptureDataset
+    from training.data.render_pairs import PAIRS_FORMAT, RenderPairs
+
+    _, out, _ = built
+    work = out.with_name("actor1.build")
+    doc = json.loads((work / "pairs" / "pairs.json").read_text())
+    state = json.loads((work / "state.json").read_text())
+    ref = doc["colour"]["reference"]
+    assert doc["format"] == PAIRS_FORMAT and state["done"]["renderer"]["pairs"] == PAIRS_FORMAT
+    assert ref == state["done"]["export"]["camera"]  # the camera serving renders from
+    ds = CaptureDataset(work / "dataset")
+    n = ds.take("take1").n_frames
+    pairs = RenderPairs(work / "pairs", ds, [("take1", slice(0, n))], list(ds.cameras))
+    spread = {}
+    for k, cam in enumerate(ds.cameras):
+        rows = np.arange(k * n, (k + 1) * n)
+        assert pairs.sources[pairs.locate(int(rows[0]))[0]][4] == cam
+        iorig, frames, _ = pairs.get(rows)
+        raw = np.asarray(ds.take("take1").frames(cam))
+        spread[cam] = (np.log(frame_ratios(iorig, raw)), np.log(frame_ratios(iorig, frames)))
+    assert np.array_equal(*spread[ref], equal_nan=True)  # the reference's frames are its own
+    for cam in set(ds.cameras) - {ref}:
+        before, after = (np.nanmedian(np.abs(s - r))
+                         for s, r in zip(spread[cam], spread[ref], strict=True))
+        assert after < 0.03 and after < before, (cam, before, after)
+
+
+def test_a_renderer_trained_on_older_render_pairs_is_trained_again(built, monkeypatch, capsys):
+    from exporters import capture_build
+
+    root, out, _ = built
+    path = out.with_name("actor1.build") / "state.json"
+    kept = path.read_text()
+    state = json.loads(kept)
+    del state["done"]["renderer"]["pairs"]  # as a renderer of uncalibrated pairs
+    path.write_text(json.dumps(state))
+    ran = []
+    for stage in ("renderer", "export", "proof"):
+        monkeypatch.setattr(capture_build, f"_{stage}", lambda *a, s=stage: ran.append(s))
+    try:
+        assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+                       "--no-progress"]) == 0
+        assert ran == ["renderer", "export", "proof"]
+        printed = capsys.readouterr().out
+        assert "render pairs' format changed" in printed and printed.count("done earlier") == 6
+    finally:
+        path.write_text(kept)

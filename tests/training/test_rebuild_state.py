@@ -96,3 +96,26 @@ def test_the_renderer_figures_are_kept_for_a_machine_without_the_dataset(built, 
     (work / "renderer" / eval_build.RENDERER_FIGURES).write_text(json.dumps(kept))
     with pytest.raises(SystemExit, match="pairs is missing"):
         eval_build.renderer_figures(work)
+
+
+def test_a_kept_renderer_of_older_render_pairs_is_not_put_back(built, tmp_path, capsys):
+    saved, work = tmp_path / "saved", tmp_path / "work"
+    rebuild_state.save(_work(built), saved)
+    path = saved / "state.json"
+    kept = json.loads(path.read_text())
+    assert kept["done"]["renderer"]["pairs"] == rebuild_state.PAIRS_FORMAT
+    del kept["done"]["renderer"]["pairs"]  # as one kept before the colour calibration
+    path.write_text(json.dumps(kept))
+    capsys.readouterr()
+    # the renderer trains again on the dataset's frames: the dataset is made again, not restored
+    assert rebuild_state.restore(work, saved) == 3
+    assert "older than avatar-render-pairs/2" in capsys.readouterr().out
+    assert json.loads((work / "state.json").read_text())["done"] == {}
+    assert not (work / "dataset").exists()
+    shutil.copytree(_work(built) / "dataset", work / "dataset")
+    state = json.loads((_work(built) / "state.json").read_text())
+    (work / "state.json").write_text(json.dumps({**state, "done": {
+        k: state["done"][k] for k in ("capture", "dataset")}}))  # fmt: skip
+    assert rebuild_state.restore(work, saved) == 0
+    done = json.loads((work / "state.json").read_text())["done"]
+    assert "renderer" not in done and {"face", "speech", "animation", "presets"} <= done.keys()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -297,6 +298,29 @@ def test_train_refuses_pairs_of_another_dataset(tiny_pairs, tmp_path) -> None:
     (other / "pairs.json").write_text(json.dumps({**doc, "data_hash": "0" * 64}))
     assert main(["train-renderer", "--data", str(data), "--pairs", str(other), "--out",
                  str(tmp_path / "run"), "--config", "tiny", "--no-progress"]) == 1
+
+
+@pytest.mark.gl
+def test_render_pairs_older_than_the_colour_calibration_are_refused(tiny_pairs, tmp_path,
+                                                                    capsys) -> None:
+    from training.cli import main
+
+    data, pairs = tiny_pairs
+    doc = json.loads((pairs / "pairs.json").read_text())
+    assert set(doc["colour"]["mean_gains"]["take1"]) == set(doc["cameras"])
+    assert (pairs / "take1" / f"gains_{doc['colour']['reference']}.npy").is_file()
+    other = tmp_path / "pairs"
+    shutil.copytree(pairs, other)
+    old = {k: v for k, v in doc.items() if k != "colour"}
+    (other / "pairs.json").write_text(json.dumps({**old, "format": "avatar-render-pairs/1"}))
+    args = ["train-renderer", "--data", str(data), "--pairs", str(other), "--out",
+            str(tmp_path / "run"), "--config", "tiny", "--no-progress"]
+    assert main(args) == 1
+    assert "'avatar-render-pairs/1'" in capsys.readouterr().err
+    (other / "pairs.json").write_text(json.dumps(doc))
+    (other / "take1" / f"gains_{doc['cameras'][0]}.npy").unlink()
+    assert main(args) == 1
+    assert "gains are missing" in capsys.readouterr().err
 
 
 @pytest.mark.gl

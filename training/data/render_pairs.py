@@ -7,12 +7,15 @@ training and serving see the same pixels (the renderer also learns to hide the f
 reconstruction error). ``build_render_pairs`` writes, into ``out``:
 
 * ``{take}/iorig_{camera}.npy``: (T, H, W, 4) uint8, RGB + the binary raster mask as alpha;
+* ``{take}/gains_{camera}.npy``: (T, 3) float32, the camera's colour gains to the reference
+  camera (``colour_gains``): ``RenderPairs`` divides the captured frames and plates by them;
 * ``heldout/``: a camera angle no training camera has (``HELDOUT_YAW_DEG`` degrees yaw,
   ``HELDOUT_PITCH_DEG`` pitch), captured by the synthetic actor's rig over the validation frames:
   ``frames.npy``, ``masks.npy`` (ground truth, evaluation only), ``iorig.npy``,
   ``background.png`` and ``camera.json``. A real capture has no such extra view; there,
   evaluate on a camera left out of training instead (``--holdout-camera`` of the trainer);
-* ``pairs.json``: the data and face-artifact hashes, cameras and frame counts.
+* ``pairs.json``: the data and face-artifact hashes, cameras, frame counts and the colour
+  calibration's reference camera and mean gains (``PAIRS_FORMAT``).
 
 The captured frames and plates stay in the capture dataset; ``RenderPairs`` reads both.
 """
@@ -29,10 +32,13 @@ import numpy as np
 from tqdm import tqdm
 
 from avatar_runtime.render.camera import PinholeCamera
+from training.data.colour_gains import calibrate, camera_gains, frame_ratios, frontal_camera
 from training.data.dataset import CaptureDataset, DatasetError, sha256_file
 from training.face_params import POSE, decode_params, load_params
 
 PAIRS = "pairs.json"
+PAIRS_FORMAT = "avatar-render-pairs/2"
+"""/2: the captured frames are colour-calibrated to a reference camera (``colour_gains``)."""
 HELDOUT = "heldout"
 HELDOUT_NAME = "cam_heldout"
 HELDOUT_YAW_DEG = 22.5
@@ -86,9 +92,10 @@ def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
     head, atlas = ds.head()
     size = ds.size
     doc: dict[str, Any] = {
-        "format": "avatar-render-pairs/1", "data_hash": ds.content_hash, "size": size,
+        "format": PAIRS_FORMAT, "data_hash": ds.content_hash, "size": size,
         "face_params_sha256": sha256_file(Path(face) / "params.npz"),
         "cameras": list(ds.cameras), "takes": {},
+        "colour": {"reference": frontal_camera(ds), "mean_gains": {}},
     }  # fmt: skip
     first = next(iter(ds.cameras.values()))
     bar = tqdm(total=sum(t["n_frames"] for t in ds.manifest["takes"]), unit="frame",
@@ -102,6 +109,8 @@ def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
                                                    (take.n_frames, size, size, 4))
                       for c, p in paths.items()}
             _rasterize(raster, ds.cameras, params.x[take.name], mouth, eyes, arrays)
+            doc["colour"]["mean_gains"][take.name] = _write_gains(ds, take.name, arrays,
+                                                                  doc["colour"]["reference"], out)
             for c, p in paths.items():
                 arrays[c].flush()
                 p.with_suffix(".tmp.npy").replace(p)
@@ -114,6 +123,21 @@ def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
     doc["build_seconds"] = round(time.perf_counter() - t0, 1)
     (out / PAIRS).write_text(json.dumps(doc, indent=1))
     return doc
+
+
+def _write_gains(ds: CaptureDataset, take: str, iorig: dict[str, np.ndarray], reference: str,
+                 out: Path) -> dict[str, list[float]]:
+    """Every camera's colour gains over ``take`` into ``{take}/gains_{camera}.npy``; returns
+    their means (for ``pairs.json``)."""
+    opened = ds.take(take)
+    ratios = {c: frame_ratios(a, opened.frames(c)) for c, a in iorig.items()}
+    try:
+        gains = camera_gains(ratios, reference, ds.fps)
+    except ValueError as exc:
+        raise DatasetError(f"take {take}: {exc}") from exc
+    for c, g in gains.items():
+        np.save(out / take / f"gains_{c}.npy", g)
+    return {c: [round(float(v), 4) for v in g.mean(0)] for c, g in gains.items()}
 
 
 def _heldout(ds: CaptureDataset, x: dict[str, np.ndarray], raster, mouth, eyes, head, atlas,
@@ -154,10 +178,12 @@ def _heldout(ds: CaptureDataset, x: dict[str, np.ndarray], raster, mouth, eyes, 
 
 class RenderPairs:
     """Frames of the renderer's training pairs: I_orig, the captured frame and the camera's
-    clean plate, over the frame ranges ``ranges`` (``CaptureDataset.split``) of ``cameras``.
+    clean plate, the two colour-calibrated to the reference camera (``colour_gains``), over the
+    frame ranges ``ranges`` (``CaptureDataset.split``) of ``cameras``.
 
     Raises:
-        DatasetError: the pairs were rendered from another dataset, or a file is missing.
+        DatasetError: the pairs were rendered from another dataset or in an older format, or a
+            file is missing.
     """
 
     def __init__(self, pairs: str | Path, ds: CaptureDataset, ranges: list[tuple[str, slice]],
@@ -168,23 +194,31 @@ class RenderPairs:
         except (OSError, ValueError) as exc:
             raise DatasetError(f"{pairs / PAIRS} is missing or not JSON (run avatar "
                                f"render-pairs first): {exc}") from exc
+        if doc.get("format") != PAIRS_FORMAT:
+            raise DatasetError(f"{pairs} holds render pairs of format {doc.get('format')!r}, "
+                               f"not {PAIRS_FORMAT!r} (colour-calibrated): run avatar "
+                               "render-pairs again")  # fmt: skip
         if doc.get("data_hash") != ds.content_hash:
             raise DatasetError(f"{pairs} was rendered from another dataset than {ds.root}")
         self.doc = doc
-        self.sources: list[tuple[np.ndarray, np.ndarray, np.ndarray, str, str, int]] = []
-        """Per (camera, frame range): (I_orig, frames, plate, take, camera, first frame)."""
+        self.sources: list[tuple[np.ndarray, np.ndarray, np.ndarray, str, str, int,
+                                 np.ndarray]] = []
+        """Per (camera, frame range): (I_orig, frames, plate, take, camera, first frame, colour
+        gains)."""
         self._takes = {name: ds.take(name) for name, _ in ranges}
         starts = [0]
         for cam in cameras:
             plate = ds.background(cam)
             for take_name, sl in ranges:
                 path = pairs / take_name / f"iorig_{cam}.npy"
-                if not path.is_file():
-                    raise DatasetError(f"{path} is missing: the pairs are incomplete "
-                                       "(run avatar render-pairs again)")
+                gains = path.with_name(f"gains_{cam}.npy")
+                if not (path.is_file() and gains.is_file()):
+                    raise DatasetError(f"{path} or its gains are missing: the pairs are "
+                                       "incomplete (run avatar render-pairs again)")
                 iorig = np.load(path, mmap_mode="r")
                 frames = self._takes[take_name].frames(cam)
-                self.sources.append((iorig, frames, plate, take_name, cam, sl.start))
+                self.sources.append((iorig, frames, plate, take_name, cam, sl.start,
+                                     np.load(gains)))
                 starts.append(starts[-1] + sl.stop - sl.start)
         self._starts = np.array(starts)
 
@@ -197,11 +231,13 @@ class RenderPairs:
         return s, self.sources[s][5] + i - int(self._starts[s])
 
     def get(self, indices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(I_orig (B, H, W, 4), captured (B, H, W, 3), plate (B, H, W, 3)), all uint8."""
+        """(I_orig (B, H, W, 4), captured (B, H, W, 3), plate (B, H, W, 3)), all uint8; the
+        captured frames and plates in the reference camera's colours."""
         rows = [self.locate(int(i)) for i in indices]
         iorig = np.stack([self.sources[s][0][f] for s, f in rows])
-        frames = np.stack([self.sources[s][1][f] for s, f in rows])
-        plates = np.stack([self.sources[s][2] for s, _ in rows])
+        gains = np.stack([self.sources[s][6][f] for s, f in rows])
+        frames = calibrate(np.stack([self.sources[s][1][f] for s, f in rows]), gains)
+        plates = calibrate(np.stack([self.sources[s][2] for s, _ in rows]), gains)
         return iorig, frames, plates
 
     def true_masks(self, indices) -> np.ndarray:
@@ -209,7 +245,7 @@ class RenderPairs:
         out = []
         for i in indices:
             s, f = self.locate(int(i))
-            _, _, _, take, cam, _ = self.sources[s]
+            _, _, _, take, cam, _, _ = self.sources[s]
             out.append(self._takes[take].masks(cam, slice(f, f + 1))[0])
         return np.stack(out)
 
