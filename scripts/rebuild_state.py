@@ -46,9 +46,19 @@ def _copy(src: Path, dst: Path) -> None:
     (shutil.copytree if src.is_dir() else shutil.copy2)(src, dst)
 
 
+def _current(done: dict) -> dict:
+    """``done`` without a renderer of render pairs older than ``PAIRS_FORMAT``: it trains
+    again (``avatar build`` forgets it only once the stage runs, so its work folder's
+    ``state.json`` still lists it while the new run trains)."""
+    rendered = done.get("renderer")
+    if rendered is None or rendered.get("pairs") == PAIRS_FORMAT:
+        return done
+    return {k: v for k, v in done.items() if k != "renderer"}
+
+
 def save(work: Path, saved: Path) -> None:
     state = json.loads((work / "state.json").read_text())
-    done = {k: v for k, v in state["done"].items() if k in KEPT}
+    done = {k: v for k, v in _current(state["done"]).items() if k in KEPT}
     for stage in KEPT:
         shutil.rmtree(saved / stage, ignore_errors=True)
     for stage in done:
@@ -92,8 +102,7 @@ def restore(work: Path, saved: Path) -> int:
                                                                                 "capture")}:
         sys.exit(f"{saved}/state.json is of another config or capture than {path}")
     done = state["done"]
-    rendered = kept["done"].get("renderer")
-    if rendered is not None and rendered.get("pairs") != PAIRS_FORMAT:
+    if _current(kept["done"]) != kept["done"]:
         print(f"the kept renderer was trained on render pairs older than {PAIRS_FORMAT}: it "
               "runs again, on the dataset's frames")  # fmt: skip
         # nor the dataset's head and parameters: the frames are needed again

@@ -119,3 +119,19 @@ def test_a_kept_renderer_of_older_render_pairs_is_not_put_back(built, tmp_path, 
     assert rebuild_state.restore(work, saved) == 0
     done = json.loads((work / "state.json").read_text())["done"]
     assert "renderer" not in done and {"face", "speech", "animation", "presets"} <= done.keys()
+
+
+def test_a_renderer_training_again_on_new_render_pairs_is_kept_as_unfinished(built, tmp_path):
+    work, saved = tmp_path / "work", tmp_path / "saved"
+    shutil.copytree(_work(built), work, ignore=shutil.ignore_patterns("pairs", "*.npy"))
+    (work / "renderer-run").mkdir(exist_ok=True)
+    (work / "renderer-run" / "last.json").write_text("{}")  # the new run's checkpoint
+    path = work / "state.json"
+    state = json.loads(path.read_text())
+    del state["done"]["renderer"]["pairs"]  # the old renderer, still listed as done
+    path.write_text(json.dumps(state))
+    rebuild_state.save(work, saved)
+    kept = json.loads((saved / "state.json").read_text())["done"]
+    assert "renderer" not in kept and "lite" not in kept.get("dataset", {})
+    assert not (saved / "renderer").exists() and not (saved / "dataset-lite").exists()
+    assert (saved / "renderer-run" / "last.json").is_file()
