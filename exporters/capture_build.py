@@ -173,8 +173,7 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         say("the capture's speech takes (or how the speech stage calibrates them) changed: the "
             "speech stage and those that need it run again")
         state.redo("speech")
-    rendered = state.doc["done"].get("renderer", {})
-    if rendered and rendered.get("pairs") != _pairs_format():
+    if "renderer" in outdated(state.doc["done"]):
         say("the render pairs' format changed (the captured frames are colour-calibrated now): "
             "the renderer stage and those that need it run again")
         state.redo("renderer")
@@ -216,10 +215,14 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     return state.doc
 
 
-def _pairs_format() -> str:
+def outdated(done: dict[str, Any]) -> set[str]:
+    """The finished stages of ``done`` that an older build made in a way this one does not
+    reuse: a renderer trained on render pairs older than ``PAIRS_FORMAT`` (before the colour
+    calibration). ``scripts/rebuild_state.py`` applies the same rule to what it keeps."""
     from training.data.render_pairs import PAIRS_FORMAT
 
-    return PAIRS_FORMAT
+    rendered = done.get("renderer")
+    return {"renderer"} if rendered is not None and rendered.get("pairs") != PAIRS_FORMAT else set()
 
 
 def _capture(capture: Path, detector) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from exporters.capture_build import STAGES, needed  # noqa: E402
+from exporters.capture_build import STAGES, needed, outdated  # noqa: E402
 from training.data.render_pairs import PAIRS_FORMAT  # noqa: E402
 
 KEPT = ("face", "speech", "animation", "presets", "renderer")
@@ -47,13 +47,11 @@ def _copy(src: Path, dst: Path) -> None:
 
 
 def _current(done: dict) -> dict:
-    """``done`` without a renderer of render pairs older than ``PAIRS_FORMAT``: it trains
-    again (``avatar build`` forgets it only once the stage runs, so its work folder's
-    ``state.json`` still lists it while the new run trains)."""
-    rendered = done.get("renderer")
-    if rendered is None or rendered.get("pairs") == PAIRS_FORMAT:
-        return done
-    return {k: v for k, v in done.items() if k != "renderer"}
+    """``done`` without the stages the build makes again (``outdated``): ``avatar build``
+    forgets them only once it runs, so a work folder's ``state.json`` still lists an outdated
+    renderer while the new run trains."""
+    gone = outdated(done)
+    return {k: v for k, v in done.items() if k not in gone}
 
 
 def save(work: Path, saved: Path) -> None:
