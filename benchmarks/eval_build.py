@@ -18,13 +18,16 @@ evaluations the default's artifacts were scored with:
   validation frames of every camera, beside the raw raster composited by its binary mask.
 
 The hidden labels come from the shoot's truth folder (``--truth``), which nothing in the build
-reads. Two things differ from the default's evaluation and are printed with the table: a build
-trains no no-style ablation, and its masks are the capture's, estimated by plate difference,
-where the default's are the synthetic truth. There is no held-out camera: the build trains on
-every camera of the capture.
+reads. The matte is scored as the default's was, against the shoot's true mattes
+(``training.capture.true_mattes`` replays them from the truth and checks the replay against the
+capture's frames), and also against the build's own masks, estimated by plate difference, which
+cap the IoU. Two things differ from the default's evaluation and are printed with the table: a
+build trains no no-style ablation, and trains on the estimated masks where the default trained
+on the synthetic truth's. There is no held-out camera: the build trains on every camera of the
+capture.
 
     .venv/bin/python benchmarks/eval_build.py --work runs/default-rebuilt.build \\
-        --truth runs/default-capture.truth [--json runs/eval-build.json]
+        --truth runs/default-capture.truth [--synth-config cpu] [--json runs/eval-build.json]
 
 ``--renderer-only`` scores the renderer alone, where its stage ran, and keeps the figures beside
 its weights for the full run on another machine (``RENDERER_FIGURES``).
@@ -94,11 +97,14 @@ longer has once the renderer is done (``scripts/rebuild_default.sh`` keeps the r
 stage, not the dataset)."""
 
 
-def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
+def renderer_figures(work: Path, truth: Path | None = None, capture: Path | None = None,
+                     synth_config: str | None = None) -> dict[str, dict[str, float]]:
     """``evaluate_set`` on the renderer's validation pairs, or the figures kept for these
-    weights (``RENDERER_FIGURES``)."""
+    weights (``RENDERER_FIGURES``). With the shoot's ``truth`` and ``capture``, the matte is
+    also scored against the shoot's true mattes (``iou_true``, ``true_mattes``)."""
     import hashlib
 
+    from training.capture.true_mattes import true_mattes
     from training.configs import RendererTrainConfig, config_from_dict
     from training.data.dataset import CaptureDataset
     from training.evaluate.render_eval import evaluate_set
@@ -109,10 +115,13 @@ def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
     weights = hashlib.sha256(b"".join(f.read_bytes() for f in
                                       sorted((work / "renderer").glob("*.safetensors"))))
     doc = json.loads(kept.read_text()) if kept.is_file() else {}
-    if doc.get("weights_sha256") == weights.hexdigest():
+    scored_true = "iou_true" in doc.get("figures", {}).get("ours", {})
+    pairs = (work / "pairs" / "pairs.json").is_file()
+    if doc.get("weights_sha256") == weights.hexdigest() and (scored_true or not pairs
+                                                             or truth is None):  # fmt: skip
         print(f"renderer figures: kept in {kept} for these weights", flush=True)
         return doc["figures"]
-    if not (work / "pairs" / "pairs.json").is_file():
+    if not pairs:
         raise SystemExit(f"error: {work / 'pairs'} is missing and {kept} is not of these "
                          "weights: the renderer is scored on its render pairs and the dataset's "
                          "frames; run this where the renderer stage ran")  # fmt: skip
@@ -120,10 +129,35 @@ def renderer_figures(work: Path) -> dict[str, dict[str, float]]:
     model, meta = load_renderer(work / "renderer", "renderer")
     _, val = split_pairs(work / "pairs", ds, config_from_dict(RendererTrainConfig,
                                                              meta["config"]))  # fmt: skip
-    figures = evaluate_set({"ours": model}, validation_loader(val), len(val))
+    mattes, replay_db = None, None
+    if truth is not None:
+        found, replay_db = true_mattes(truth, capture or build_capture(work), ds, ds.split()[1],
+                                       synth_config)  # fmt: skip
+        print(f"true mattes: the shoot replayed at >= {replay_db:.1f} dB", flush=True)
+        mattes = rows_of(val, found)
+    figures = evaluate_set({"ours": model}, validation_loader(val), len(val), mattes=mattes)
     write_json(kept, {"weights_sha256": weights.hexdigest(), "machine": machine_line(),
-                      "figures": figures})  # fmt: skip
+                      "replay_psnr": replay_db, "figures": figures})  # fmt: skip
     return figures
+
+
+def build_capture(work: Path) -> Path:
+    """The capture folder the build in ``work`` was given (its ``state.json``)."""
+    return Path(json.loads((work / "state.json").read_text())["capture"])
+
+
+def rows_of(val, found: dict[tuple[str, str], tuple[int, np.ndarray]]):
+    """``evaluate_set``'s ``mattes``: the true mattes of validation pairs ``rows``."""
+
+    def load(rows: np.ndarray) -> np.ndarray:
+        out = []
+        for i in rows:
+            s, f = val.locate(int(i))
+            first, masks = found[val.sources[s][3], val.sources[s][4]]
+            out.append(masks[f - first])
+        return np.stack(out)
+
+    return load
 
 
 def default_figures(artifacts: Path) -> dict[str, Any]:
@@ -133,6 +167,10 @@ def default_figures(artifacts: Path) -> dict[str, Any]:
     return {"lip_ratio_vs_lookup": anim["lip_ratio_vs_lookup"],
             "probe": anim["probe"]["accuracy"], "transfer": anim["transfer"]["accuracy"],
             "renderer": rend["held-out frames"]}  # fmt: skip
+
+
+def _iou(figures: dict[str, float], key: str) -> str:
+    return f"{figures[key]:.4f}" if key in figures else "not scored"
 
 
 def table(build: dict[str, Any], default: dict[str, Any]) -> str:
@@ -150,8 +188,11 @@ def table(build: dict[str, Any], default: dict[str, Any]) -> str:
          f"{r['ours']['psnr']:.2f} dB"),
         ("PSNR gain over the raw raster", f"{d['ours']['psnr'] - d['raster']['psnr']:+.2f} dB",
          f"{r['ours']['psnr'] - r['raster']['psnr']:+.2f} dB"),
-        ("matte IoU, raw raster", f"{d['raster']['iou']:.4f}", f"{r['raster']['iou']:.4f}"),
-        ("matte IoU, renderer", f"{d['ours']['iou']:.4f}", f"{r['ours']['iou']:.4f}"),
+        ("matte IoU, raw raster (true mattes)", f"{d['raster']['iou']:.4f}",
+         _iou(r["raster"], "iou_true")),
+        ("matte IoU, renderer (true mattes)", f"{d['ours']['iou']:.4f}",
+         _iou(r["ours"], "iou_true")),
+        ("matte IoU, renderer (the build's estimated masks)", "-", _iou(r["ours"], "iou")),
     ]
     lines = ["| figure | today's default (committed) | this build |", "|---|---|---|"]
     return "\n".join(lines + [f"| {a} | {b} | {c} |" for a, b, c in rows])
@@ -164,6 +205,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="the shoot's truth folder (its hidden/ style labels)")
     p.add_argument("--artifacts", type=Path, default=ROOT / "artifacts",
                    help="today's default's artifacts (their eval.json)")
+    p.add_argument("--capture", type=Path,
+                   help="the shoot's capture folder (default: the one the build was given)")
+    p.add_argument("--synth-config", metavar="NAME",
+                   help="the shoot's config (avatar synth --config), for a truth folder shot "
+                   "before it recorded its config (no shoot.json)")
     p.add_argument("--json", type=Path)
     p.add_argument("--renderer-only", action="store_true",
                    help="score the renderer alone and keep its figures beside its weights (run "
@@ -175,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                   "(avatar build --target renderer)", file=sys.stderr)
             return 1
         print(machine_line(), flush=True)
-        figures = renderer_figures(args.work)
+        figures = renderer_figures(args.work, args.truth, args.capture, args.synth_config)
         print(json.dumps(figures, indent=1))
         return 0
     for need in ("face/params.npz", "presets/presets.json", "renderer/renderer.json"):
@@ -190,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     print(machine_line(), flush=True)
     t0 = time.perf_counter()
     build = animation_figures(args.work, args.truth)
-    build["renderer"] = renderer_figures(args.work)
+    build["renderer"] = renderer_figures(args.work, args.truth, args.capture, args.synth_config)
     default = default_figures(args.artifacts)
     print(table(build, default))
     print(f"\npresets named by their clusters' hidden styles: {build['preset_names']}")
@@ -199,8 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     print("the animation model trained on (s): " + ", ".join(
         f"{k} {v:.0f}" for k, v in build["trained_on_s"].items()))
     print("not like the default's: no no-style ablation (avatar build trains none); the "
-          "build's masks are estimated by plate difference, the default's are the synthetic "
-          f"truth. {time.perf_counter() - t0:.0f} s")
+          "build trains on masks estimated by plate difference, the default on the synthetic "
+          "truth's (both are scored against the true mattes, the build's replayed from the "
+          f"shoot). {time.perf_counter() - t0:.0f} s")
     if args.json:
         write_json(args.json, {"machine": machine_line(), "build": build, "default": default})
     return 0

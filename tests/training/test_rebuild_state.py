@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from avatar_runtime.cli import main as avatar
+from training.capture.true_mattes import MIN_REPLAY_PSNR
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(ROOT / "scripts"), str(ROOT / "benchmarks")]
@@ -82,11 +83,17 @@ def test_the_renderer_figures_are_kept_for_a_machine_without_the_dataset(built, 
     work = tmp_path / "work"
     for part in ("dataset", "pairs", "renderer"):
         shutil.copytree(_work(built) / part, work / part)
-    args = ["--work", str(work), "--truth", str(tmp_path), "--renderer-only"]
+    root, _, truth = built
+    args = ["--work", str(work), "--truth", str(truth), "--capture", str(root / "capture"),
+            "--renderer-only"]  # fmt: skip
     assert eval_build.main(args) == 0
     kept = json.loads((work / "renderer" / eval_build.RENDERER_FIGURES).read_text())
     assert {"ours", "raster"} <= kept["figures"].keys()
     assert kept["figures"]["ours"]["psnr"] > 0
+    # the matte against the build's estimated masks and against the shoot's true mattes
+    assert kept["replay_psnr"] >= MIN_REPLAY_PSNR
+    for figures in (kept["figures"]["ours"], kept["figures"]["raster"]):
+        assert 0 < figures["iou"] <= 1 and 0 < figures["iou_true"] <= 1
     shutil.rmtree(work / "pairs")  # as on a fresh machine that restored the renderer stage
     capsys.readouterr()
     assert eval_build.main(args) == 0

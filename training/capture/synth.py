@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +67,8 @@ EXPOSURE_SD, EXPOSURE_DRIFT = 0.05, 0.03
 WB_SD, WB_DRIFT = 0.03, 0.01
 CALIB_F_SD, CALIB_C_PX, CALIB_ROT_DEG, CALIB_T_M = 0.004, 0.6, 0.15, 0.0015
 VIDEO_OPTIONS = {"crf": "18", "preset": "veryfast"}
+#: The shoot's config and actor, in the truth folder (``true_mattes`` replays the shoot).
+SHOOT_FILE = "shoot.json"
 
 
 class Shoot:
@@ -83,13 +85,15 @@ class Shoot:
             wb = 1.0 + rng.normal(0, WB_SD, 3)[None] + WB_DRIFT * _drift(rng, n, fps, 3)
             self._gain[c] = (exposure[:, None] * wb).astype(np.float32)  # (T, 3)
 
-    def expose(self, camera: str, frames: np.ndarray, start: int) -> np.ndarray:
-        """Frames ``start..`` of one camera through its exposure, white balance and noise."""
-        rng = self._rng[camera]
+    def expose(self, camera: str, frames: np.ndarray, start: int, *,
+               noise: bool = True) -> np.ndarray:  # fmt: skip
+        """Frames ``start..`` of one camera through its exposure, white balance and noise
+        (``noise`` False: without the noise, which draws from the camera's stream)."""
         gain = self._gain[camera][start : start + len(frames)]
         x = frames.astype(np.float32) * gain[:, None, None, :]
-        sd = np.sqrt(READ_NOISE**2 + SHOT_NOISE**2 * np.maximum(x, 0.0))
-        x += sd * rng.standard_normal(x.shape, dtype=np.float32)
+        if noise:
+            sd = np.sqrt(READ_NOISE**2 + SHOT_NOISE**2 * np.maximum(x, 0.0))
+            x += sd * self._rng[camera].standard_normal(x.shape, dtype=np.float32)
         return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
     def recorded(self, camera: str, cam) -> CameraCalibration:
@@ -114,6 +118,42 @@ def _drift(rng: np.random.Generator, n: int, fps: int, k: int = 1) -> np.ndarray
     return d[:, 0] if k == 1 else d
 
 
+@dataclass(frozen=True)
+class ShootSetup:
+    """What a shoot of one actor in one config is made of: the same for its replay
+    (``true_mattes``) as for the shoot."""
+
+    identity: Identity
+    stream: int
+    head: Any
+    atlas: np.ndarray
+    painter: TexturePainter
+    cameras: dict[str, Any]
+    takes: tuple[int, ...]
+    shoot: Shoot
+    hair: np.ndarray
+
+
+def shoot_setup(config: SynthConfig, actor: int | None) -> ShootSetup:
+    """Actor ``actor``'s (None: the default's) head, painter, cameras, takes, imperfections and
+    hair strands in ``config``, all from the seeds."""
+    from training.head.build import build_head
+
+    identity = DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
+    stream = DEFAULT_STREAM if actor is None else actor
+    head, atlas, _ = build_head(identity)
+    cameras = rig_cameras(config.rig, config.size)
+    if config.cameras is not None:
+        cameras = {k: cameras[k] for k in config.cameras}
+    preset = PRESETS.get(config.name)
+    takes = TAKES.get(config.name, config.takes) if preset and config.takes == preset.takes \
+        else config.takes  # fmt: skip
+    shoot = Shoot(list(cameras), config.seed * 1000 + stream, max(takes), config.fps)
+    hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
+    return ShootSetup(identity, stream, head, atlas, TexturePainter(head, atlas, identity.palette),
+                      cameras, takes, shoot, hair)  # fmt: skip
+
+
 def synth_capture(
     config: SynthConfig, actor: int | None, out: str | Path, *, truth: str | Path | None = None,
     progress: bool = True,
@@ -124,7 +164,7 @@ def synth_capture(
     Returns:
         A summary: paths, takes and frames, the identity and the build time.
     """
-    from training.head.build import build_head, write_head
+    from training.head.build import write_head
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -132,20 +172,11 @@ def synth_capture(
     for d in (out, truth):
         if d.exists() and any(d.iterdir()):
             raise FileExistsError(f"{d} is not empty; choose a new output directory")
-    identity = DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
-    stream = DEFAULT_STREAM if actor is None else actor
-    head, atlas, _ = build_head(identity)
-    painter = TexturePainter(head, atlas, identity.palette)
+    setup = shoot_setup(config, actor)
+    identity, head, atlas, cameras, shoot = (setup.identity, setup.head, setup.atlas,
+                                             setup.cameras, setup.shoot)  # fmt: skip
     frontend = SpokenFrontend()
-    cameras = rig_cameras(config.rig, config.size)
-    if config.cameras is not None:
-        cameras = {k: cameras[k] for k in config.cameras}
-    preset = PRESETS.get(config.name)
-    takes = TAKES.get(config.name, config.takes) if preset and config.takes == preset.takes \
-        else config.takes  # fmt: skip
-    seeds = np.random.SeedSequence([config.seed, stream]).spawn(len(takes))
-    shoot = Shoot(list(cameras), config.seed * 1000 + stream, max(takes), config.fps)
-    hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
+    seeds = np.random.SeedSequence([config.seed, setup.stream]).spawn(len(setup.takes))
 
     (out / BACKGROUNDS_DIR).mkdir(parents=True, exist_ok=True)
     truth.mkdir(parents=True, exist_ok=True)
@@ -158,19 +189,21 @@ def synth_capture(
     _write_json(truth / CAMERAS_FILE, true.model_dump())
     _write_json(truth / "identity.json", identity.describe())
     write_head(truth, identity)
+    _write_json(truth / SHOOT_FILE, {"config": config.name, "seed": config.seed, "actor": actor})
     from PIL import Image
     from tqdm import tqdm
 
-    bar = tqdm(total=sum(takes), unit="frame", desc="shoot", disable=not progress)
+    bar = tqdm(total=sum(setup.takes), unit="frame", desc="shoot", disable=not progress)
     with CaptureRig(head, atlas, cameras, size=config.size, seed=config.seed, detail=config.detail,
-                    hair=hair) as rig:  # fmt: skip
+                    hair=setup.hair) as rig:  # fmt: skip
         for c, plate in rig.backgrounds.items():
             Image.fromarray(shoot.expose(c, plate[None], 0)[0]).save(out / BACKGROUNDS_DIR /
                                                                      f"{c}.png")  # fmt: skip
         summary_takes = [
-            _shoot_take(rig, shoot, (head, painter, frontend), config, n, seq, out / TAKES_DIR,
-                        truth / TAKES_DIR, f"take{k + 1}", bar, whole_sentences=True)
-            for k, (n, seq) in enumerate(zip(takes, seeds, strict=True))]  # fmt: skip
+            _shoot_take(rig, shoot, (head, setup.painter, frontend), config, n, seq,
+                        out / TAKES_DIR, truth / TAKES_DIR, f"take{k + 1}", bar,
+                        whole_sentences=True)
+            for k, (n, seq) in enumerate(zip(setup.takes, seeds, strict=True))]  # fmt: skip
     bar.close()
     return {"capture": str(out), "truth": str(truth), "actor": actor, "takes": summary_takes,
             "identity": identity.describe(),
@@ -196,8 +229,6 @@ def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes:
 
     from tqdm import tqdm
 
-    from training.head.build import build_head
-
     t0 = time.perf_counter()
     out = Path(out)
     truth = Path(truth) if truth is not None else out.with_name(out.name + ".truth")
@@ -206,9 +237,8 @@ def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes:
     if meta.get("name") != name or meta.get("fps") != config.fps:
         raise FileNotFoundError(f"{out} is not {name}'s capture at {config.fps} fps (synth the "
                                 "capture first, with the same --actor and --config)")
-    identity = DEFAULT_IDENTITY if actor is None else Identity.from_seed(actor)
-    stream = DEFAULT_STREAM if actor is None else actor
-    head, atlas, _ = build_head(identity)
+    setup = shoot_setup(config, actor)
+    head, atlas, stream = setup.head, setup.atlas, setup.stream
     rig_all = rig_cameras(config.rig, config.size)
     unknown = sorted(set(cameras) - set(rig_all))
     if unknown or not cameras:
@@ -217,12 +247,11 @@ def synth_speech(config: SynthConfig, actor: int | None, out: str | Path, takes:
     first = max((int(k) for k in shot if k.isdigit()), default=0)
     partial = out / ".speech-partial"
     shutil.rmtree(partial, ignore_errors=True)
-    hair = np.asarray(identity.palette.hair) * (HAIR_STRAND / np.asarray(DEFAULT_PALETTE.hair))
-    actor_parts = (head, TexturePainter(head, atlas, identity.palette), SpokenFrontend())
+    actor_parts = (head, setup.painter, SpokenFrontend())
     bar = tqdm(total=sum(takes), unit="frame", desc="speech", disable=not progress)
     summary = []
     with CaptureRig(head, atlas, {c: rig_all[c] for c in cameras}, size=config.size,
-                    seed=config.seed, detail=config.detail, hair=hair) as rig:  # fmt: skip
+                    seed=config.seed, detail=config.detail, hair=setup.hair) as rig:  # fmt: skip
         for k, n in enumerate(takes, start=first + 1):
             seq = np.random.SeedSequence([config.seed, stream, SPEECH_STREAM, k])
             shoot = Shoot(list(cameras), int(seq.generate_state(1)[0]), n, config.fps)

@@ -44,28 +44,37 @@ class _Scores:
     def __init__(self) -> None:
         self.psnr: list[float] = []
         self.ssim: list[float] = []
-        self.inter = self.union = self.abs_err = self.pixels = 0.0
+        self.matte: dict[str, list[float]] = {}
+        """suffix ("" or "_true") -> [intersection, union, sum |F - mask|, pixels]."""
 
     def add(self, image: torch.Tensor, target: torch.Tensor, matte: torch.Tensor,
-            true: torch.Tensor) -> None:
+            masks: dict[str, torch.Tensor]) -> None:
         self.psnr += _psnr(image, target)
         self.ssim += _ssim(image, target)
         fg = matte > 0.5
-        self.inter += float((fg & true).sum())
-        self.union += float((fg | true).sum())
-        self.abs_err += float((matte - true.float()).abs().sum())
-        self.pixels += true.numel()
+        for suffix, true in masks.items():
+            acc = self.matte.setdefault(suffix, [0.0, 0.0, 0.0, 0.0])
+            acc[0] += float((fg & true).sum())
+            acc[1] += float((fg | true).sum())
+            acc[2] += float((matte - true.float()).abs().sum())
+            acc[3] += true.numel()
 
     def result(self) -> dict[str, float]:
-        return {"psnr": float(np.mean(self.psnr)), "ssim": float(np.mean(self.ssim)),
-                "iou": self.inter / max(self.union, 1.0),
-                "matte_l1": self.abs_err / max(self.pixels, 1.0), "frames": len(self.psnr)}
+        out = {"psnr": float(np.mean(self.psnr)), "ssim": float(np.mean(self.ssim)),
+               "frames": len(self.psnr)}
+        for suffix, (inter, union, err, pixels) in self.matte.items():
+            out[f"iou{suffix}"] = inter / max(union, 1.0)
+            out[f"matte_l1{suffix}"] = err / max(pixels, 1.0)
+        return out
 
 
 @torch.no_grad()
-def evaluate_set(models: dict[str, NeuralRenderer], load: Loader, n: int,
+def evaluate_set(models: dict[str, NeuralRenderer], load: Loader, n: int, *,
+                 mattes: Callable[[np.ndarray], np.ndarray] | None = None,
                  ) -> dict[str, dict[str, float]]:
-    """Scores of every model and of the raw raster baseline (key ``raster``) over rows 0..n-1."""
+    """Scores of every model and of the raw raster baseline (key ``raster``) over rows 0..n-1.
+    ``mattes`` (rows -> (B, H, W) bool) are a second set of true masks, the shoot's own where
+    the loader's are estimated: their IoU and L1 are ``iou_true`` and ``matte_l1_true``."""
     scores = {name: _Scores() for name in ["raster", *models]}
     for m in models.values():
         m.eval()
@@ -73,14 +82,16 @@ def evaluate_set(models: dict[str, NeuralRenderer], load: Loader, n: int,
         rows = np.arange(i, min(i + _BATCH, n))
         iorig_u8, frames_u8, plates_u8, true = load(rows)
         iorig, frames, plates = to_tensor(iorig_u8), to_tensor(frames_u8), to_tensor(plates_u8)
-        true_t = torch.from_numpy(np.asarray(true, bool))
+        masks = {"": torch.from_numpy(np.asarray(true, bool))}
+        if mattes is not None:
+            masks["_true"] = torch.from_numpy(np.asarray(mattes(rows), bool))
         mask = iorig[:, 3:4]
         raw = iorig[:, :3] * mask + plates * (1.0 - mask)
-        scores["raster"].add(raw, frames, mask[:, 0], true_t)
+        scores["raster"].add(raw, frames, mask[:, 0], masks)
         for name, model in models.items():
             out = model(iorig)
             scores[name].add(composite(out, plates).clamp(0, 1), frames, foreground(out)[:, 0],
-                             true_t)
+                             masks)
     return {name: s.result() for name, s in scores.items()}
 
 
