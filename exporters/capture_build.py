@@ -173,10 +173,9 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
         say("the capture's speech takes (or how the speech stage calibrates them) changed: the "
             "speech stage and those that need it run again")
         state.redo("speech")
-    if "renderer" in outdated(state.doc["done"]):
-        say("the render pairs' format changed (the captured frames are colour-calibrated now): "
-            "the renderer stage and those that need it run again")
-        state.redo("renderer")
+    for stage, why in outdated(state.doc["done"]).items():
+        say(why)
+        state.redo(stage)
     if preset_names is not None and named is not None and preset_names != named:
         say("the preset names changed: the presets, the export and the proof run again")
         state.redo("presets")
@@ -215,14 +214,24 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     return state.doc
 
 
-def outdated(done: dict[str, Any]) -> set[str]:
+def outdated(done: dict[str, Any]) -> dict[str, str]:
     """The finished stages of ``done`` that an older build made in a way this one does not
-    reuse: a renderer trained on render pairs older than ``PAIRS_FORMAT`` (before the colour
-    calibration). ``scripts/rebuild_state.py`` applies the same rule to what it keeps."""
+    reuse, each with why: a renderer trained on render pairs older than ``PAIRS_FORMAT``
+    (before the colour calibration), or one that shipped its run's last weights rather than its
+    best validation's (``kept_step``; its run resumes finished, so only the choice is redone).
+    ``scripts/rebuild_state.py`` applies the same rule to what it keeps."""
     from training.data.render_pairs import PAIRS_FORMAT
 
     rendered = done.get("renderer")
-    return {"renderer"} if rendered is not None and rendered.get("pairs") != PAIRS_FORMAT else set()
+    if rendered is None:
+        return {}
+    if rendered.get("pairs") != PAIRS_FORMAT:
+        return {"renderer": "the render pairs' format changed (the captured frames are "
+                "colour-calibrated now): the renderer stage and those that need it run again"}
+    if "kept_step" not in rendered:
+        return {"renderer": "the renderer stage ships its run's best validation weights now, "
+                "not its last: it and the stages that need it run again"}
+    return {}
 
 
 def _capture(capture: Path, detector) -> dict[str, Any]:
@@ -367,7 +376,7 @@ def _renderer(work: Path, cfg: BuildConfig, progress: bool):
     from training.data.dataset import sha256_file
     from training.data.render_pairs import PAIRS_FORMAT, build_render_pairs
     from training.renderer_artifacts import FP16_TOLERANCE, fp16_error
-    from training.train_renderer import load_renderer, train_renderer
+    from training.train_renderer import BEST, load_renderer, train_renderer
 
     data, pairs = work / "dataset", work / "pairs"
     made = pairs / "pairs.json"
@@ -379,10 +388,11 @@ def _renderer(work: Path, cfg: BuildConfig, progress: bool):
     if fresh or not doc:
         shutil.rmtree(pairs, ignore_errors=True)
         build_render_pairs(data, work / "face", pairs, heldout=False, progress=progress)
-    metrics = train_renderer(data, pairs, work / "renderer-run",
-                             renderer_preset(cfg.renderer_preset, **(cfg.renderer or {})),
-                             fresh=fresh, progress=progress)  # fmt: skip
-    model, meta = load_renderer(work / "renderer-run")
+    last = train_renderer(data, pairs, work / "renderer-run",
+                          renderer_preset(cfg.renderer_preset, **(cfg.renderer or {})),
+                          fresh=fresh, progress=progress)  # fmt: skip
+    model, meta = load_renderer(work / "renderer-run", BEST)
+    metrics = meta["metrics"]
     probe = np.load(next(pairs.glob("*/iorig_*.npy")), mmap_mode="r")[:8]
     err16 = fp16_error(model, np.asarray(probe))
     dtype = torch.float16 if err16 <= FP16_TOLERANCE else None
@@ -391,7 +401,9 @@ def _renderer(work: Path, cfg: BuildConfig, progress: bool):
     save_checkpoint(work / "renderer", "renderer",
                     {f"net.{k}": v for k, v in model.state_dict().items()}, keep, dtype=dtype)
     return {"psnr": round(metrics["psnr"], 2), "matte_iou": round(metrics["iou"], 4),
-            "pairs": PAIRS_FORMAT}
+            "pairs": PAIRS_FORMAT, "kept_step": meta["step"],
+            "last": {"step": meta["config"]["steps"], "psnr": round(last["psnr"], 2),
+                     "matte_iou": round(last["iou"], 4)}}  # fmt: skip
 
 
 def _export(work: Path, out: Path, name: str, cfg: BuildConfig):

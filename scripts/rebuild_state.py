@@ -14,8 +14,9 @@ that runs again makes ``avatar build`` forget every stage that needs it, so a fa
 back before the dataset stage ran would be trained again. A kept face or renderer is put back
 only if the dataset it was trained on has the content hash of the work folder's dataset (the
 shoot and the dataset stage are deterministic: a fresh machine makes the same bytes), and a
-kept renderer only if it was trained on render pairs of today's format (``PAIRS_FORMAT``;
-otherwise it trains again, and the dataset's frames are made again for it). It exits 3 when
+kept renderer only if today's build would reuse it (``capture_build.outdated``: render pairs
+of today's format, its best validation's weights; otherwise it trains again, and the dataset's
+frames are made again for it). It exits 3 when
 the dataset stage has to run first; run it again after that.
 """
 
@@ -30,7 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from exporters.capture_build import STAGES, needed, outdated  # noqa: E402
-from training.data.render_pairs import PAIRS_FORMAT  # noqa: E402
 
 KEPT = ("face", "speech", "animation", "presets", "renderer")
 """Stages whose outputs are small enough to commit (the speech stage's: its params.npz)."""
@@ -100,9 +100,9 @@ def restore(work: Path, saved: Path) -> int:
                                                                                 "capture")}:
         sys.exit(f"{saved}/state.json is of another config or capture than {path}")
     done = state["done"]
-    if _current(kept["done"]) != kept["done"]:
-        print(f"the kept renderer was trained on render pairs older than {PAIRS_FORMAT}: it "
-              "runs again, on the dataset's frames")  # fmt: skip
+    for why in outdated(kept["done"]).values():
+        print(f"not putting back the kept renderer, as {why} (on the dataset's frames)")
+    if outdated(kept["done"]):
         # nor the dataset's head and parameters: the frames are needed again
         kept["done"] = {k: v for k, v in kept["done"].items()
                         if k not in ("renderer", "capture", "dataset")}  # fmt: skip

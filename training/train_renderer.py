@@ -14,7 +14,10 @@ least-squares step per generator step once w_adv > 0.
 A run directory holds the checkpoint ``last`` (weights, optimizer, schedule and RNG states: a
 killed run resumes bit-exact) and ``losses.png``. At every checkpoint a fixed set of validation
 frames is scored (PSNR of I_out, matte IoU); the full evaluation is
-``training/evaluate/render_eval.py``.
+``training/evaluate/render_eval.py``. The weights of the best validation PSNR so far are kept
+as ``best`` (weights and meta only): ``avatar build`` ships those. On a capture whose frames
+the raster is far from, the adversarial term's ramp can cost more than the 500 steps after it
+win back (docs/renderer.md, "The kept checkpoint").
 """
 
 from __future__ import annotations
@@ -27,7 +30,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from training.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from training.checkpoints import (
+    CheckpointError,
+    has_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from training.configs import RendererTrainConfig, config_from_dict, to_dict
 from training.data.dataset import CaptureDataset
 from training.data.render_pairs import RenderPairs
@@ -44,6 +52,8 @@ from training.render_losses import (
 from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps, use_bf16
 
 CHECKPOINT = "last"
+#: The weights of the best validation PSNR so far (``RendererTrainer.save``).
+BEST = "best"
 LOSS_TERMS = ("perc", "adv_g", "pri", "bin", "reg", "adv_d")
 _RESUME_FREE = ("log_every", "checkpoint_every", "steps")
 
@@ -131,10 +141,15 @@ class RendererTrainer:
         return bf16_autocast(self.bf16)
 
     def resume(self) -> bool:
-        """Load the checkpoint in ``out_dir`` if there is one; True when it did."""
-        return resume_gan(self, "net", CHECKPOINT,
-                          lambda c: to_dict(config_from_dict(RendererTrainConfig, c)),
-                          _RESUME_FREE)
+        """Load the checkpoint in ``out_dir`` if there is one; True when it did. A run saved
+        before ``best`` was kept starts it from the resumed weights."""
+        resumed = resume_gan(self, "net", CHECKPOINT,
+                             lambda c: to_dict(config_from_dict(RendererTrainConfig, c)),
+                             _RESUME_FREE)  # fmt: skip
+        if resumed and not has_checkpoint(self.out_dir, BEST) and self.val_history["step"]:
+            v = self.val_history
+            self._keep_best({k: v[k][-1] for k in v if k != "step"})
+        return resumed
 
     def batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(I_orig RGBA, captured RGB, plate RGB) of a random augmented batch, NCHW in [0, 1]."""
@@ -209,12 +224,22 @@ class RendererTrainer:
         return {"psnr": psnr, "iou": inter / max(union, 1.0)}
 
     def save(self, metrics: dict[str, float]) -> None:
-        """Write the checkpoint and the loss-curve picture."""
+        """Write the checkpoint, ``best`` where its validation PSNR is the best so far, and the
+        loss-curve picture."""
         weights, state = gan_state(self, "net")
         save_checkpoint(self.out_dir, CHECKPOINT, weights, self.meta(metrics), train_state=state)
+        best = (load_checkpoint(self.out_dir, BEST)[1]["metrics"]["psnr"]
+                if has_checkpoint(self.out_dir, BEST) else -math.inf)  # fmt: skip
+        if metrics["psnr"] > best:
+            self._keep_best(metrics)
         plot_history(self.history, self.out_dir / "losses.png", "renderer: training losses")
         plot_history(self.val_history, self.out_dir / "validation.png",
                      "renderer: validation PSNR (dB) and matte IoU")
+
+    def _keep_best(self, metrics: dict[str, float]) -> None:
+        weights = {f"net.{k}": v for k, v in self.model.state_dict().items()}
+        meta = {k: v for k, v in self.meta(metrics).items() if k != "history"}
+        save_checkpoint(self.out_dir, BEST, weights, meta)
 
     def meta(self, metrics: dict[str, float]) -> dict[str, Any]:
         """The checkpoint meta (also what the artifacts carry)."""
@@ -252,7 +277,7 @@ def train_renderer(data: str | Path, pairs: str | Path, out: str | Path,
     ds = CaptureDataset(data)
     out = Path(out)
     if fresh:
-        for f in out.glob(f"{CHECKPOINT}.*"):
+        for f in [*out.glob(f"{CHECKPOINT}.*"), *out.glob(f"{BEST}.*")]:
             f.unlink()
     train, val = split_pairs(pairs, ds, config)
     trainer = RendererTrainer(config, train, val, out, ds.content_hash)

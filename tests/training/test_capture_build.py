@@ -386,6 +386,8 @@ def test_the_render_pairs_are_calibrated_to_the_served_cameras_colours(built):
     state = json.loads((work / "state.json").read_text())
     ref = doc["colour"]["reference"]
     assert doc["format"] == PAIRS_FORMAT and state["done"]["renderer"]["pairs"] == PAIRS_FORMAT
+    rendered = state["done"]["renderer"]  # the best validation's weights, and the last's figures
+    assert 1 <= rendered["kept_step"] <= rendered["last"]["step"]
     assert ref == state["done"]["export"]["camera"]  # the camera serving renders from
     ds = CaptureDataset(work / "dataset")
     n = ds.take("take1").n_frames
@@ -404,14 +406,18 @@ def test_the_render_pairs_are_calibrated_to_the_served_cameras_colours(built):
         assert after < 0.03 and after < before, (cam, before, after)
 
 
-def test_a_renderer_trained_on_older_render_pairs_is_trained_again(built, monkeypatch, capsys):
+@pytest.mark.parametrize(("key", "said"), [
+    ("pairs", "render pairs' format changed"),  # a renderer of uncalibrated pairs
+    ("kept_step", "best validation weights now"),  # one that shipped its run's last weights
+])  # fmt: skip
+def test_a_renderer_of_an_older_build_is_made_again(built, monkeypatch, capsys, key, said):
     from exporters import capture_build
 
     root, out, _ = built
     path = out.with_name("actor1.build") / "state.json"
     kept = path.read_text()
     state = json.loads(kept)
-    del state["done"]["renderer"]["pairs"]  # as a renderer of uncalibrated pairs
+    del state["done"]["renderer"][key]
     path.write_text(json.dumps(state))
     ran = []
     for stage in ("renderer", "export", "proof"):
@@ -421,6 +427,6 @@ def test_a_renderer_trained_on_older_render_pairs_is_trained_again(built, monkey
                        "--no-progress"]) == 0
         assert ran == ["renderer", "export", "proof"]
         printed = capsys.readouterr().out
-        assert "render pairs' format changed" in printed and printed.count("done earlier") == 6
+        assert said in printed and printed.count("done earlier") == 6
     finally:
         path.write_text(kept)

@@ -13,6 +13,7 @@ import pytest
 
 from avatar_runtime.cli import main as avatar
 from training.capture.true_mattes import MIN_REPLAY_PSNR
+from training.data.render_pairs import PAIRS_FORMAT
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(ROOT / "scripts"), str(ROOT / "benchmarks")]
@@ -110,13 +111,13 @@ def test_a_kept_renderer_of_older_render_pairs_is_not_put_back(built, tmp_path, 
     rebuild_state.save(_work(built), saved)
     path = saved / "state.json"
     kept = json.loads(path.read_text())
-    assert kept["done"]["renderer"]["pairs"] == rebuild_state.PAIRS_FORMAT
+    assert kept["done"]["renderer"]["pairs"] == PAIRS_FORMAT
     del kept["done"]["renderer"]["pairs"]  # as one kept before the colour calibration
     path.write_text(json.dumps(kept))
     capsys.readouterr()
     # the renderer trains again on the dataset's frames: the dataset is made again, not restored
     assert rebuild_state.restore(work, saved) == 3
-    assert "older than avatar-render-pairs/2" in capsys.readouterr().out
+    assert "render pairs' format changed" in capsys.readouterr().out
     assert json.loads((work / "state.json").read_text())["done"] == {}
     assert not (work / "dataset").exists()
     shutil.copytree(_work(built) / "dataset", work / "dataset")

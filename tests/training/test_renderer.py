@@ -345,6 +345,37 @@ def test_resume_continues_exactly(tiny_pairs, tmp_path) -> None:
 
 
 @pytest.mark.gl
+def test_the_best_validation_weights_are_kept(tiny_pairs, tmp_path, monkeypatch) -> None:
+    from training import train_renderer as tr
+    from training.checkpoints import load_checkpoint
+
+    data, pairs = tiny_pairs
+    scripted = iter([1.0, 3.0, 2.0, 0.0, -1.0])  # validation PSNR at steps 1, 2, 3, 4 and 5
+    monkeypatch.setattr(tr.RendererTrainer, "validate",
+                        lambda self: {"psnr": next(scripted), "iou": 0.5})
+    run = tmp_path / "run"
+    tr.train_renderer(data, pairs, run, renderer_preset("tiny", steps=4), progress=False)
+    best, meta, _ = load_checkpoint(run, tr.BEST)
+    assert meta["step"] == 2 and meta["metrics"]["psnr"] == 3.0
+    assert not any(k.startswith("disc.") for k in best)
+    monkeypatch.undo()
+    tr.train_renderer(data, pairs, tmp_path / "two", renderer_preset("tiny", steps=2),
+                      progress=False)  # fmt: skip
+    two = load_checkpoint(tmp_path / "two", "last")[0]
+    last = load_checkpoint(run, "last")[0]
+    for k in best:
+        torch.testing.assert_close(best[k], two[k], rtol=0, atol=0, msg=k)
+    assert any(not torch.equal(best[k], last[k]) for k in best)
+    # a run saved before ``best`` was kept: the resumed weights are the first candidate
+    for f in run.glob(f"{tr.BEST}.*"):
+        f.unlink()
+    monkeypatch.setattr(tr.RendererTrainer, "validate",
+                        lambda self: {"psnr": next(scripted), "iou": 0.5})
+    tr.train_renderer(data, pairs, run, renderer_preset("tiny", steps=5), progress=False)
+    assert load_checkpoint(run, tr.BEST)[1]["step"] == 4  # its 0.0 beats step 5's -1.0
+
+
+@pytest.mark.gl
 @pytest.mark.parametrize("amx", [False, True])
 def test_bf16_runs_only_where_the_cpu_has_amx(tiny_pairs, tmp_path, monkeypatch, amx) -> None:
     """A config asking for bf16 gets it on an AMX CPU only; elsewhere the run is fp32 (bf16
