@@ -33,15 +33,6 @@ ARGS=()
 for pair in ${PRESET_NAMES:-}; do ARGS+=(--preset-name "$pair"); done
 [ -n "${TARGET:-}" ] && ARGS+=(--target "$TARGET")
 if [ "${1:-}" = "--save" ]; then
-  mkdir -p "$SAVED/fit" "$SAVED/speech-fit" "$SAVED/speech-encoded/mirror"
-  cp "$WORK"/fit/*.npz "$SAVED/fit/"
-  cp "$WORK"/speech-fit/*.npz "$SAVED/speech-fit/" 2>/dev/null || true
-  # the encoded speech takes (their keys say whether a later build may reuse them)
-  for f in "$WORK"/speech/*.npz "$WORK"/speech/mirror/*.npz; do
-    case "$f" in */params.npz|*.partial.npz|*'*'*) continue ;; esac
-    sub=${f#"$WORK/speech/"}
-    cmp -s "$f" "$SAVED/speech-encoded/$sub" || cp "$f" "$SAVED/speech-encoded/$sub"
-  done
   .venv/bin/python scripts/rebuild_state.py save "$WORK" "$SAVED"
   du -sh "$SAVED"/*
   exit 0
@@ -57,13 +48,6 @@ if [ "$SHOT" -lt "$SPEECH_TAKES" ]; then
   .venv/bin/avatar synth --config cpu --actor default --out "$CAPTURE" --append \
     --speech-takes $((SPEECH_TAKES - SHOT)) --speech-frames 1600
 fi
-mkdir -p "$WORK/fit" "$WORK/speech-fit" "$WORK/speech/mirror"
-for kind in fit speech-fit speech-encoded speech-encoded/mirror; do
-  into=${kind/speech-encoded/speech}
-  for f in "$SAVED/$kind"/*.npz; do
-    [ -e "$f" ] && [ ! -e "$WORK/$into/$(basename "$f")" ] && cp "$f" "$WORK/$into/"
-  done
-done
 restore() { .venv/bin/python scripts/rebuild_state.py restore "$WORK" "$SAVED"; }
 [ -x .venv-landmarks/bin/python ] || make landmarks-env  # the detector's own environment
 if [ -f "$SAVED/state.json" ]; then

@@ -7,7 +7,9 @@ is put back (docs/realism.md, "The rebuild").
 ``save`` keeps the finished stages small enough to commit (``KEPT``) with their ``state.json``
 entries, an unfinished trainer's last checkpoint, and, once the face and renderer stages are
 kept (nothing later reads a frame), the dataset's head, cameras, plates and per-take parameters
-(``dataset-lite/``). The per-take fits and the speech takes' encodings are the shell script's.
+(``dataset-lite/``), and the per-take fits and the speech takes' encodings (``PER_TAKE``: the
+speech stage reuses an encoding whose key still matches), which ``restore`` puts back where the
+work folder lacks them.
 
 ``restore`` puts back a kept stage only once the stages it needs are done (``needed``): a stage
 that runs again makes ``avatar build`` forget every stage that needs it, so a face model put
@@ -22,6 +24,7 @@ the dataset stage has to run first; run it again after that.
 
 from __future__ import annotations
 
+import filecmp
 import json
 import shutil
 import sys
@@ -38,6 +41,10 @@ RUNS = ("animation", "renderer")
 """Trainers whose unfinished run (``<stage>-run/``) is kept, to resume."""
 LITE = ("dataset.json", "cameras.json", "backgrounds", "head", "textures")
 DATA_HASHED = {"face": "mouth.json", "renderer": "renderer.json"}
+PER_TAKE = {"fit": "fit", "speech-fit": "speech-fit", "speech": "speech-encoded",
+            "speech/mirror": "speech-encoded/mirror"}
+"""Work folder -> kept folder of the per-take ``*.npz`` (not the speech stage's merged
+``params.npz``, nor a ``*.partial.npz`` being written)."""
 """The kept stages trained on the dataset, and the meta that names its content hash."""
 
 
@@ -54,7 +61,21 @@ def _current(done: dict) -> dict:
     return {k: v for k, v in done.items() if k not in gone}
 
 
+def _per_take(src: Path, dst: Path, *, replace: bool) -> None:
+    """Copy ``src``'s per-take ``*.npz`` into ``dst``: those that differ (``replace``), or
+    those ``dst`` lacks."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in sorted(src.glob("*.npz")):
+        if f.name == "params.npz" or f.name.endswith(".partial.npz"):
+            continue
+        there = dst / f.name
+        if not there.exists() or (replace and not filecmp.cmp(f, there, shallow=False)):
+            shutil.copy2(f, there)
+
+
 def save(work: Path, saved: Path) -> None:
+    for mine, kept in PER_TAKE.items():
+        _per_take(work / mine, saved / kept, replace=True)
     state = json.loads((work / "state.json").read_text())
     done = {k: v for k, v in _current(state["done"]).items() if k in KEPT}
     for stage in KEPT:
@@ -94,6 +115,8 @@ def _data_hash(work: Path) -> str:
 def restore(work: Path, saved: Path) -> int:
     kept = json.loads((saved / "state.json").read_text())
     work.mkdir(parents=True, exist_ok=True)
+    for mine, kept_in in PER_TAKE.items():
+        _per_take(saved / kept_in, work / mine, replace=False)
     path = work / "state.json"
     state = json.loads(path.read_text()) if path.is_file() else {**kept, "done": {}}
     if {k: state.get(k) for k in ("config", "capture")} != {k: kept[k] for k in ("config",
@@ -127,7 +150,7 @@ def restore(work: Path, saved: Path) -> int:
             if trained_on != _data_hash(work):
                 print(f"the kept {stage} stage was trained on another dataset: it runs again")
                 continue
-        if stage == "speech":  # beside the per-take encodings the shell script put back
+        if stage == "speech":  # beside the per-take encodings put back above
             _copy(saved / stage / "params.npz", work / stage / "params.npz")
         else:
             shutil.rmtree(work / stage, ignore_errors=True)

@@ -37,6 +37,12 @@ def test_a_fresh_work_folder_finishes_the_bundle_from_the_kept_stages(built, tmp
     done = json.loads((work / "state.json").read_text())["done"]
     assert list(done) == ["capture", "dataset", "face", "speech", "animation", "presets",
                           "renderer"]  # fmt: skip
+    # the per-take fits and the speech takes' encodings, kept and put back
+    for mine, kept in rebuild_state.PER_TAKE.items():
+        names = {f.name for f in (_work(built) / mine).glob("*.npz")} - {"params.npz"}
+        assert {f.name for f in (saved / kept).glob("*.npz")} == names
+        assert {f.name for f in (work / mine).glob("*.npz")} >= names
+    assert list((saved / "fit").glob("*.npz")) and list((saved / "speech-encoded").glob("*.npz"))
     capsys.readouterr()
     out = tmp_path / "actor1"
     assert avatar(["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
