@@ -224,14 +224,15 @@ class RendererTrainer:
         return {"psnr": psnr, "iou": inter / max(union, 1.0)}
 
     def save(self, metrics: dict[str, float]) -> None:
-        """Write the checkpoint, ``best`` where its validation PSNR is the best so far, and the
-        loss-curve picture."""
-        weights, state = gan_state(self, "net")
-        save_checkpoint(self.out_dir, CHECKPOINT, weights, self.meta(metrics), train_state=state)
+        """Write ``best`` where the validation PSNR is the best so far (first: a run killed
+        between the two resumes from the older ``last``), the checkpoint, and the loss-curve
+        picture."""
         best = (load_checkpoint(self.out_dir, BEST)[1]["metrics"]["psnr"]
                 if has_checkpoint(self.out_dir, BEST) else -math.inf)  # fmt: skip
         if metrics["psnr"] > best:
             self._keep_best(metrics)
+        weights, state = gan_state(self, "net")
+        save_checkpoint(self.out_dir, CHECKPOINT, weights, self.meta(metrics), train_state=state)
         plot_history(self.history, self.out_dir / "losses.png", "renderer: training losses")
         plot_history(self.val_history, self.out_dir / "validation.png",
                      "renderer: validation PSNR (dB) and matte IoU")
