@@ -152,8 +152,8 @@ def rows_of(val, found: dict[tuple[str, str], tuple[int, np.ndarray]]):
     def load(rows: np.ndarray) -> np.ndarray:
         out = []
         for i in rows:
-            s, f = val.locate(int(i))
-            first, masks = found[val.sources[s][3], val.sources[s][4]]
+            take, cam, f = val.where(i)
+            first, masks = found[take, cam]
             out.append(masks[f - first])
         return np.stack(out)
 

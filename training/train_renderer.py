@@ -123,6 +123,8 @@ class RendererTrainer:
         self.sched = torch.optim.lr_scheduler.StepLR(self.opt, config.decay_every, config.gamma)
         self.gen = torch.Generator().manual_seed(config.seed)
         self.step, self.train_s = 0, 0.0
+        self.best_psnr = -math.inf
+        """The validation PSNR of ``best``, the checkpoint of the best so far."""
         self.history: dict[str, list[float]] = {"step": [], **{k: [] for k in LOSS_TERMS}}
         self.val_history: dict[str, list[float]] = {"step": [], "psnr": [], "iou": []}
         n = min(config.val_frames, len(val))
@@ -146,7 +148,9 @@ class RendererTrainer:
         resumed = resume_gan(self, "net", CHECKPOINT,
                              lambda c: to_dict(config_from_dict(RendererTrainConfig, c)),
                              _RESUME_FREE)  # fmt: skip
-        if resumed and not has_checkpoint(self.out_dir, BEST) and self.val_history["step"]:
+        if resumed and has_checkpoint(self.out_dir, BEST):
+            self.best_psnr = load_checkpoint(self.out_dir, BEST)[1]["metrics"]["psnr"]
+        elif resumed and self.val_history["step"]:
             v = self.val_history
             self._keep_best({k: v[k][-1] for k in v if k != "step"})
         return resumed
@@ -227,9 +231,7 @@ class RendererTrainer:
         """Write ``best`` where the validation PSNR is the best so far (first: a run killed
         between the two resumes from the older ``last``), the checkpoint, and the loss-curve
         picture."""
-        best = (load_checkpoint(self.out_dir, BEST)[1]["metrics"]["psnr"]
-                if has_checkpoint(self.out_dir, BEST) else -math.inf)  # fmt: skip
-        if metrics["psnr"] > best:
+        if metrics["psnr"] > self.best_psnr:
             self._keep_best(metrics)
         weights, state = gan_state(self, "net")
         save_checkpoint(self.out_dir, CHECKPOINT, weights, self.meta(metrics), train_state=state)
@@ -241,6 +243,7 @@ class RendererTrainer:
         weights = {f"net.{k}": v for k, v in self.model.state_dict().items()}
         meta = {k: v for k, v in self.meta(metrics).items() if k != "history"}
         save_checkpoint(self.out_dir, BEST, weights, meta)
+        self.best_psnr = metrics["psnr"]
 
     def meta(self, metrics: dict[str, float]) -> dict[str, Any]:
         """The checkpoint meta (also what the artifacts carry)."""

@@ -240,12 +240,16 @@ class RenderPairs:
         plates = calibrate(np.stack([self.sources[s][2] for s, _ in rows]), gains)
         return iorig, frames, plates
 
+    def where(self, i: int) -> tuple[str, str, int]:
+        """(take, camera, frame index within the take) of pair ``i``."""
+        s, f = self.locate(int(i))
+        return self.sources[s][3], self.sources[s][4], f
+
     def true_masks(self, indices) -> np.ndarray:
         """(B, H, W) bool ground-truth masks (evaluation only)."""
         out = []
         for i in indices:
-            s, f = self.locate(int(i))
-            _, _, _, take, cam, _, _ = self.sources[s]
+            take, cam, f = self.where(i)
             out.append(self._takes[take].masks(cam, slice(f, f + 1))[0])
         return np.stack(out)
 
