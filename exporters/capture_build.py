@@ -21,16 +21,19 @@ checkpoints, the fit from its per-take cache, the landmarks from theirs):
 9. ``proof``: the bundle loaded by the runtime and one sentence rendered (``prove_bundle``).
 
 The work folder (default ``<out>.build``) keeps what the stages make; the bundle is the only
-thing written to ``--out``. Configs (``BUILD_CONFIGS``): ``tiny`` for tests, ``cpu`` for an
-avatar on the 2-core machine (docs/capture.md has its wall time).
+thing written to ``--out``. One build at a time holds a work folder (``hold_work``). Configs
+(``BUILD_CONFIGS``): ``tiny`` for tests, ``cpu`` for an avatar on the 2-core machine
+(docs/capture.md has its wall time).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -48,6 +51,7 @@ NEEDS = {"dataset": ("capture",), "face": ("dataset",), "speech": ("face",),
 (more speech takes redo the animation, not the renderer; new preset names redo the presets,
 the export and the proof)."""
 STATE = "state.json"
+LOCK = "build.lock"
 
 
 @dataclass(frozen=True)
@@ -145,8 +149,6 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
     animation model is trained again, whose clusters are new. ``target`` runs only that stage
     and the stages it needs (``needed``), then stops: ``target="renderer"`` trains the renderer
     while the dataset it reads is on disk, before the speech and animation stages."""
-    from training.capture.face_mesh import MediaPipeDetector
-
     if config not in BUILD_CONFIGS:
         from avatar_runtime.errors import AvatarError
 
@@ -157,10 +159,47 @@ def build_from_capture(capture: str | Path, out: str | Path, *, config: str = "t
 
         raise AvatarError(f"unknown build stage {target!r}; choose one of {', '.join(STAGES)}")
     wanted = needed(target) if target is not None else set(STAGES)
-    cfg = BUILD_CONFIGS[config]
     capture, out = Path(capture), Path(out)
     work = Path(work) if work is not None else out.with_name(out.name + ".build")
     work.mkdir(parents=True, exist_ok=True)
+    with hold_work(work):
+        return _build(capture, out, work, BUILD_CONFIGS[config], name, preset_names, target,
+                      wanted, detector, progress, say)  # fmt: skip
+
+
+@contextmanager
+def hold_work(work: Path) -> Iterator[None]:
+    """Hold ``work`` for one build: two builds writing one work folder would interleave their
+    stages' files and ``state.json``, so a second is refused by name. The lock is the kernel's
+    (``flock`` on ``<work>/build.lock``): it goes with the process, so a killed build leaves
+    none behind; the file names the holder for the message."""
+    import fcntl
+
+    from avatar_runtime.errors import AvatarError
+
+    with (work / LOCK).open("a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise AvatarError(f"{work} is in use by another build ({holder}); wait for it to "
+                              "finish, or pass another --work") from None  # fmt: skip
+        f.truncate(0)
+        f.write(f"pid {os.getpid()}\n")
+        f.flush()
+        try:
+            yield
+        finally:
+            f.truncate(0)
+
+
+def _build(capture: Path, out: Path, work: Path, cfg: BuildConfig, name: str | None,
+           preset_names: dict[str, str] | None, target: str | None, wanted: set[str], detector,
+           progress: bool, say: Callable[[str], None]) -> dict[str, Any]:  # fmt: skip
+    """``build_from_capture`` once the work folder is held."""
+    from training.capture.face_mesh import MediaPipeDetector
+
     state = _State(work, cfg, capture)
     detector = detector or MediaPipeDetector()
     name = name or out.name

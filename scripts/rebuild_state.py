@@ -19,7 +19,8 @@ shoot and the dataset stage are deterministic: a fresh machine makes the same by
 kept renderer only if today's build would reuse it (``capture_build.outdated``: render pairs
 of today's format, its best validation's weights; otherwise it trains again, and the dataset's
 frames are made again for it). It exits 3 when
-the dataset stage has to run first; run it again after that.
+the dataset stage has to run first; run it again after that. It refuses a work folder that a
+build holds (``capture_build.hold_work``); ``save`` only reads it, and runs beside the build.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from exporters.capture_build import STAGES, needed, outdated  # noqa: E402
+from avatar_runtime.errors import AvatarError  # noqa: E402
+from exporters.capture_build import STAGES, hold_work, needed, outdated  # noqa: E402
 
 KEPT = ("face", "speech", "animation", "presets", "renderer")
 """Stages whose outputs are small enough to commit (the speech stage's: its params.npz)."""
@@ -113,8 +115,15 @@ def _data_hash(work: Path) -> str:
 
 
 def restore(work: Path, saved: Path) -> int:
-    kept = json.loads((saved / "state.json").read_text())
+    """Put ``saved`` back into ``work`` (module docstring), holding it as a build does: not
+    while a build runs on it."""
     work.mkdir(parents=True, exist_ok=True)
+    with hold_work(work):
+        return _restore(work, saved)
+
+
+def _restore(work: Path, saved: Path) -> int:
+    kept = json.loads((saved / "state.json").read_text())
     for mine, kept_in in PER_TAKE.items():
         _per_take(saved / kept_in, work / mine, replace=False)
     path = work / "state.json"
@@ -166,4 +175,7 @@ def restore(work: Path, saved: Path) -> int:
 
 if __name__ == "__main__":
     command, work, saved = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
-    sys.exit(save(work, saved) if command == "save" else restore(work, saved))
+    try:
+        sys.exit(save(work, saved) if command == "save" else restore(work, saved))
+    except AvatarError as exc:
+        sys.exit(f"rebuild_state: {exc}")

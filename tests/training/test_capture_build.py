@@ -319,6 +319,32 @@ def test_a_target_runs_only_the_stages_it_needs(built, monkeypatch, capsys):
         path.write_text(kept)
 
 
+def test_a_work_folder_another_build_holds_is_refused_by_name(built, capsys):
+    import os
+
+    from avatar_runtime.errors import AvatarError
+    from exporters.capture_build import hold_work
+
+    root, out, _ = built
+    work = out.with_name("actor1.build")
+    kept = (work / "state.json").read_text()
+    args = ["build", str(root / "capture"), "--out", str(out), "--config", "tiny",
+            "--no-progress"]  # fmt: skip
+    with hold_work(work):
+        assert avatar(args) != 0
+        err = capsys.readouterr().err
+        assert f"{work} is in use by another build (pid {os.getpid()})" in err
+        assert "--work" in err
+        with pytest.raises(AvatarError, match="in use by another build"):
+            with hold_work(work):
+                pass
+    assert (work / "state.json").read_text() == kept
+    # the lock goes with its holder: the build runs, every stage done earlier
+    assert avatar(args) == 0
+    assert "[9/9] proof: done earlier" in capsys.readouterr().out
+    assert (work / "build.lock").read_text() == ""
+
+
 def test_presets_are_named_at_build_time_and_the_names_kept(built, capsys):
     """Naming the clusters redoes the presets, the export and the proof alone; ``neutral`` is
     the bundle's default style and the others' origin; a rerun keeps the names."""

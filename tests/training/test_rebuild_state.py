@@ -149,3 +149,17 @@ def test_a_renderer_training_again_on_new_render_pairs_is_kept_as_unfinished(bui
     assert "renderer" not in kept and "lite" not in kept.get("dataset", {})
     assert not (saved / "renderer").exists() and not (saved / "dataset-lite").exists()
     assert (saved / "renderer-run" / "last.json").is_file()
+
+
+def test_a_work_folder_a_build_holds_is_not_restored_into(built, tmp_path):
+    from avatar_runtime.errors import AvatarError
+    from exporters.capture_build import hold_work
+
+    saved, work = tmp_path / "saved", tmp_path / "work"
+    rebuild_state.save(_work(built), saved)
+    work.mkdir()
+    with hold_work(work):
+        with pytest.raises(AvatarError, match="in use by another build"):
+            rebuild_state.restore(work, saved)
+    assert sorted(p.name for p in work.iterdir()) == ["build.lock"]  # nothing put back
+    assert rebuild_state.restore(work, saved) == 0
