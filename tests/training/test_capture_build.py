@@ -69,6 +69,10 @@ def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monk
     assert mirror.shape == (len(load_params(work / "face" / "params.npz").x["take1"]), 518)
     assert np.allclose(speech.x["speech1"], calibrate(work, {"take1": mirror}).apply(raw),
                        atol=5e-3, rtol=1e-3)  # params.npz holds float16
+    from training.capture.format import CaptureError
+
+    with pytest.raises(CaptureError, match="take1: 1 frames in the capture, .* fresh --work"):
+        calibrate(work, {"take1": mirror[:1]})  # the capture changed after the dataset stage
     calibration = state["speech"]["calibration"]["cam1"]
     for part, held in calibration["held_out_rmse_std"].items():  # never worse than none
         assert held["calibrated"] <= held["raw"]

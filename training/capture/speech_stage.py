@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from avatar_runtime.errors import AvatarError
 from training.capture.dataset_stage import (
     SCHEME,
     Crops,
@@ -184,7 +185,8 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
     for name in takes:
         with np.load(_out(work, name)) as z:
             if str(z["key"]) != keys[name]:
-                raise RuntimeError(f"{_out(work, name)} changed while the stage ran")
+                raise AvatarError(f"{_out(work, name)} changed while the stage ran: another "
+                                  "process writes this work folder; stop it and build again")
             got[name] = {k: z[k] for k in ("x", "visemes", "rms_px")}
     calibrations = {cams: calibrate(work, {t: got[mirror_name(t, cams)]["x"]
                                            for t in folder.takes}) for cams in sets}
@@ -211,8 +213,9 @@ def calibrate(work: Path, mirrors: dict[str, np.ndarray]):
     for take, single in mirrors.items():
         multi = params.x[take]
         if len(multi) != len(single):
-            raise RuntimeError(f"{take}: {len(single)} frames mirrored, {len(multi)} encoded "
-                               "by the face stage; the dataset and the capture differ")
+            raise CaptureError(f"{take}: {len(single)} frames in the capture, {len(multi)} in "
+                               "the dataset the face stage encoded; the capture changed since: "
+                               "build it in a fresh --work")  # fmt: skip
         skip = val_n if take == val_take else 0
         pairs.append((single[skip:].astype(np.float32), multi[skip:].astype(np.float32)))
     return fit_calibration(pairs)
