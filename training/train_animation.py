@@ -11,8 +11,10 @@ where it stopped and skipped once done:
 3. ``style2d``: the 2D style VAE on the style encoder's means of random training windows.
 
 All stages draw windows of 2.5 to 10 s (one length per batch), batch 32, ExponentialLR 0.96
-every ``decay_every`` steps, forward passes under bf16 autocast (losses in fp32). The validation
-frames are never drawn; the Z targets come from the fp32 prior encoders.
+every ``decay_every`` steps, forward passes under bf16 autocast (losses in fp32). The animation
+and style2d stages clip the gradient norm at ``clip_grad`` and log the unclipped norm as
+``grad_norm``. The validation frames are never drawn; the Z targets come from the fp32 prior
+encoders.
 """
 
 from __future__ import annotations
@@ -43,10 +45,10 @@ _PRIOR_FIELDS = ("eyes_prior", "pose_prior", "prior_steps", "batch", "lr_prior",
 STAGE_FIELDS: dict[str, tuple[str, ...]] = {
     "priors": _PRIOR_FIELDS,
     "animation": _PRIOR_FIELDS + ("style", "anim", "anim_steps", "lr_anim", "w_kl_style",
-                                  "use_style"),
+                                  "clip_grad", "use_style"),
     "style2d": _PRIOR_FIELDS + ("style", "anim", "anim_steps", "lr_anim", "w_kl_style",
-                                "use_style", "style2d", "style2d_steps", "lr_style2d",
-                                "w_kl_2d"),
+                                "clip_grad", "use_style", "style2d", "style2d_steps",
+                                "lr_style2d", "w_kl_2d"),
 }
 """The config fields each stage's result depends on: a finished stage is reused by a run whose
 config differs elsewhere (the no-style ablation starts from the main run's priors), and the
@@ -93,8 +95,9 @@ class Stage:
                  config: AnimationTrainConfig, data_hash: str) -> None:
         self.name, self.out_dir, self.models, self.trained = name, out_dir, models, trained
         self.steps, self.config, self.data_hash = steps, config, data_hash
-        params = [p for n in trained for p in models[n].parameters()]
-        self.opt = torch.optim.Adam(params, lr=lr)
+        self.params = [p for n in trained for p in models[n].parameters()]
+        self.clip = None if name == "priors" else config.clip_grad
+        self.opt = torch.optim.Adam(self.params, lr=lr)
         self.sched = torch.optim.lr_scheduler.ExponentialLR(self.opt, config.gamma)
         self.gen = torch.Generator().manual_seed(config.seed + STAGES.index(name))
         self.step = 0
@@ -107,7 +110,8 @@ class Stage:
         weights, meta, state = load_checkpoint(self.out_dir, self.name, train_state=True)
         if meta["data_hash"] != self.data_hash:
             raise ValueError(f"{self.out_dir} was trained on other parameters; use --fresh")
-        saved = config_from_dict(AnimationTrainConfig, meta["config"])
+        # checkpoints from before ``clip_grad`` existed were trained without a clip
+        saved = config_from_dict(AnimationTrainConfig, {"clip_grad": None, **meta["config"]})
         changed = [f for f in STAGE_FIELDS[self.name]
                    if getattr(saved, f) != getattr(self.config, f)]
         if changed:
@@ -164,6 +168,8 @@ class Stage:
             losses = loss_fn(self.gen)
             self.opt.zero_grad(set_to_none=True)
             losses["loss"].backward()
+            if self.clip is not None:  # the norm before the clip is logged as a term
+                losses["grad_norm"] = nn.utils.clip_grad_norm_(self.params, self.clip)
             self.opt.step()
             self.step += 1
             if self.step % self.config.decay_every == 0:

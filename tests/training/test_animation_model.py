@@ -126,6 +126,42 @@ def test_an_interrupted_run_resumes_bit_exactly_with_dropout(tmp_path, monkeypat
             torch.testing.assert_close(resumed[name].state_dict()[k], v, rtol=0, atol=0)
 
 
+def test_the_animation_stages_clip_the_gradient_and_log_its_norm(tmp_path, monkeypatch) -> None:
+    seen: dict[tuple[int, ...], list[float]] = {}
+    step = torch.optim.Adam.step
+
+    def record(self, *args, **kwargs):
+        grads = [p.grad for g in self.param_groups for p in g["params"] if p.grad is not None]
+        key = tuple(id(p) for g in self.param_groups for p in g["params"])
+        seen.setdefault(key, []).append(float(torch.linalg.vector_norm(
+            torch.stack([torch.linalg.vector_norm(g) for g in grads]))))
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", record)
+    train_animation(fake_params(), tmp_path, animation_preset("tiny", clip_grad=1e-4),
+                    progress=False)
+    priors, anim, style2d = seen.values()  # one optimiser per stage, in order
+    assert min(priors) > 1e-4  # the priors are not clipped
+    assert max(anim + style2d) <= 1e-4 * (1 + 1e-4)
+    for stage in ("animation", "style2d"):
+        norms = json.loads((tmp_path / f"{stage}.json").read_text())["history"]["grad_norm"]
+        assert norms and min(norms) > 1e-4  # logged before the clip
+    with pytest.raises(ValueError, match="stage animation was trained with another clip_grad"):
+        train_animation(fake_params(), tmp_path, TINY, progress=False)
+
+
+def test_a_run_from_before_the_clip_is_not_resumed_as_clipped(tmp_path) -> None:
+    train_animation(fake_params(), tmp_path, TINY, progress=False)
+    for stage in ("animation", "style2d"):  # as written before the field existed
+        meta = json.loads((tmp_path / f"{stage}.json").read_text())
+        del meta["config"]["clip_grad"]
+        (tmp_path / f"{stage}.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="stage animation was trained with another clip_grad"):
+        train_animation(fake_params(), tmp_path, TINY, progress=False)
+    train_animation(fake_params(), tmp_path, animation_preset("tiny", clip_grad=None),
+                    progress=False)  # the same run, asked for unclipped, is reused
+
+
 def test_the_no_style_ablation_reuses_the_priors(tmp_path) -> None:
     params = fake_params()
     train_animation(params, tmp_path / "main", TINY, progress=False)
