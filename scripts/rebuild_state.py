@@ -18,9 +18,13 @@ only if the dataset it was trained on has the content hash of the work folder's 
 shoot and the dataset stage are deterministic: a fresh machine makes the same bytes), and a
 kept renderer only if today's build would reuse it (``capture_build.outdated``: render pairs
 of today's format, its best validation's weights; otherwise it trains again, and the dataset's
-frames are made again for it). It exits 3 when
-the dataset stage has to run first; run it again after that. It refuses a work folder that a
-build holds (``capture_build.hold_work``); ``save`` only reads it, and runs beside the build.
+frames are made again for it). The speech stage's ``params.npz`` (36 MB for the default) is not
+kept: ``restore`` merges the put-back encodings into it again (``speech_params`` with no
+detector: no take is fitted) and puts the stage back only if the result has the kept data hash,
+which names every encoding's key and the calibration. A kept stage that is not put back runs
+again, and so does every kept stage that needs it. It exits 3 when the dataset stage has to run
+first; run it again after that. It refuses a work folder that a build holds
+(``capture_build.hold_work``); ``save`` only reads it, and runs beside the build.
 """
 
 from __future__ import annotations
@@ -38,7 +42,9 @@ from avatar_runtime.errors import AvatarError  # noqa: E402
 from exporters.capture_build import STAGES, hold_work, needed, outdated  # noqa: E402
 
 KEPT = ("face", "speech", "animation", "presets", "renderer")
-"""Stages whose outputs are small enough to commit (the speech stage's: its params.npz)."""
+"""Stages whose outputs are small enough to commit (the speech stage's: its parameters' data
+hash, ``SPEECH_HASH``; ``restore`` merges the kept encodings into them again)."""
+SPEECH_HASH = "speech/data_hash.json"
 RUNS = ("animation", "renderer")
 """Trainers whose unfinished run (``<stage>-run/``) is kept, to resume."""
 LITE = ("dataset.json", "cameras.json", "backgrounds", "head", "textures")
@@ -84,7 +90,8 @@ def save(work: Path, saved: Path) -> None:
         shutil.rmtree(saved / stage, ignore_errors=True)
     for stage in done:
         if stage == "speech":  # its per-take encodings are kept apart (speech-encoded/)
-            _copy(work / stage / "params.npz", saved / stage / "params.npz")
+            (saved / SPEECH_HASH).parent.mkdir(parents=True)
+            (saved / SPEECH_HASH).write_text(json.dumps(_speech_hash(work)) + "\n")
         else:
             _copy(work / stage, saved / stage)
     said = list(done)
@@ -112,6 +119,37 @@ def _data_hash(work: Path) -> str:
     from training.data.dataset import CaptureDataset
 
     return CaptureDataset(work / "dataset").content_hash
+
+
+def _speech_hash(work: Path) -> str | None:
+    """The data hash of the speech stage's ``params.npz`` (None where it wrote none: a capture
+    without speech takes)."""
+    import numpy as np
+
+    path = work / "speech" / "params.npz"
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        return str(z["data_hash"])
+
+
+def _remake_speech(work: Path, saved: Path, kept: dict) -> str | None:
+    """Merge the work folder's speech encodings into ``speech/params.npz`` as the speech stage
+    does, and check its data hash against the kept one (what the kept animation stage was
+    trained on); returns why not, or None."""
+    from training.capture.speech_stage import speech_params
+
+    want = json.loads((saved / SPEECH_HASH).read_text())
+    try:
+        speech_params(kept["capture"], work, keyframe_every=kept["config"]["keyframe_every"],
+                      detector=None)  # fmt: skip
+    except AvatarError as exc:
+        return str(exc)
+    got = _speech_hash(work)
+    if got != want:
+        (work / "speech" / "params.npz").unlink(missing_ok=True)
+        return f"its encodings merge into other parameters ({got}, kept: {want})"
+    return None
 
 
 def restore(work: Path, saved: Path) -> int:
@@ -148,8 +186,13 @@ def _restore(work: Path, saved: Path) -> int:
         _copy(saved / "dataset-lite", work / "dataset")
         done.update(capture=kept["done"]["capture"], dataset=kept["done"]["dataset"])
         print(f"restored the dataset's head, cameras, plates and parameters from {saved}")
-    waiting = []
+    waiting, again = [], set()  # again: kept stages that are not put back, and run again
     for stage in (s for s in STAGES if s in kept["done"] and s not in done):
+        if needed(stage) & again:
+            print(f"the kept {stage} stage needs {', '.join(sorted(needed(stage) & again))}, "
+                  "which runs again: so does it")
+            again.add(stage)
+            continue
         if not needed(stage) - {stage} <= done.keys():
             waiting.append(stage)
             continue
@@ -158,9 +201,14 @@ def _restore(work: Path, saved: Path) -> int:
             trained_on = json.loads((saved / stage / meta).read_text())["data_hash"]
             if trained_on != _data_hash(work):
                 print(f"the kept {stage} stage was trained on another dataset: it runs again")
+                again.add(stage)
                 continue
-        if stage == "speech":  # beside the per-take encodings put back above
-            _copy(saved / stage / "params.npz", work / stage / "params.npz")
+        if stage == "speech":  # from the per-take encodings put back above
+            why = _remake_speech(work, saved, kept)
+            if why:
+                print(f"the kept speech stage is not put back, as {why}: it runs again")
+                again.add(stage)
+                continue
         else:
             shutil.rmtree(work / stage, ignore_errors=True)
             _copy(saved / stage, work / stage)

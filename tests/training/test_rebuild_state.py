@@ -9,6 +9,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from avatar_runtime.cli import main as avatar
@@ -30,13 +31,22 @@ def test_a_fresh_work_folder_finishes_the_bundle_from_the_kept_stages(built, tmp
     root, _, _ = built
     saved, work = tmp_path / "saved", tmp_path / "work"
     rebuild_state.save(_work(built), saved)
-    assert (saved / "speech" / "params.npz").is_file()
+    # the speech stage's parameters are not kept, only their hash: restore merges them again
+    assert not (saved / "speech" / "params.npz").exists()
+    want = rebuild_state._speech_hash(_work(built))
+    assert want and json.loads((saved / rebuild_state.SPEECH_HASH).read_text()) == want
     assert not list((saved / "dataset-lite").rglob("*.npy"))  # no frames, masks or textures
     assert json.loads((saved / "state.json").read_text())["done"]["dataset"]["lite"]
     assert rebuild_state.restore(work, saved) == 0
     done = json.loads((work / "state.json").read_text())["done"]
     assert list(done) == ["capture", "dataset", "face", "speech", "animation", "presets",
                           "renderer"]  # fmt: skip
+    assert rebuild_state._speech_hash(work) == want
+    with np.load(_work(built) / "speech" / "params.npz") as a, \
+            np.load(work / "speech" / "params.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k])
     # the per-take fits and the speech takes' encodings, kept and put back
     for mine, kept in rebuild_state.PER_TAKE.items():
         names = {f.name for f in (_work(built) / mine).glob("*.npz")} - {"params.npz"}
@@ -50,6 +60,32 @@ def test_a_fresh_work_folder_finishes_the_bundle_from_the_kept_stages(built, tmp
     printed = capsys.readouterr().out
     assert printed.count("done earlier") == 7 and "[9/9] proof: " in printed
     assert (out / "manifest.json").is_file()
+
+
+def test_a_kept_speech_stage_missing_an_encoding_runs_again_with_what_needs_it(built, tmp_path,
+                                                                              capsys):
+    saved, work = tmp_path / "saved", tmp_path / "work"
+    rebuild_state.save(_work(built), saved)
+    gone = sorted((saved / "speech-encoded").glob("*.npz"))[0]
+    gone.unlink()
+    capsys.readouterr()
+    assert rebuild_state.restore(work, saved) == 0  # nothing waits: they run again
+    printed = capsys.readouterr().out
+    assert "the kept speech stage is not put back, as 1 of the" in printed
+    assert gone.stem in printed and "they need the speech stage" in printed
+    assert "the kept animation stage needs speech, which runs again" in printed
+    done = json.loads((work / "state.json").read_text())["done"]
+    assert {"face", "renderer"} <= done.keys()
+    assert not {"speech", "animation", "presets"} & done.keys()
+    assert not (work / "speech" / "params.npz").exists() and not (work / "animation").exists()
+    # kept encodings of other parameters than the kept stage's: not put back either
+    shutil.rmtree(work)
+    shutil.copy2(_work(built) / "speech" / gone.name, gone)
+    (saved / rebuild_state.SPEECH_HASH).write_text(json.dumps("of other encodings"))
+    assert rebuild_state.restore(work, saved) == 0
+    assert "merge into other parameters" in capsys.readouterr().out
+    assert not (work / "speech" / "params.npz").exists()
+    assert "speech" not in json.loads((work / "state.json").read_text())["done"]
 
 
 def test_a_kept_face_waits_for_the_dataset_it_was_trained_on(built, tmp_path, capsys):

@@ -130,11 +130,13 @@ def held_shape(folder: CaptureFolder, work: Path) -> np.ndarray:
 
 
 def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
-                  detector: Detector, workers: int | None = None,
+                  detector: Detector | None, workers: int | None = None,
                   progress: Callable[[float], None] | None = None) -> dict[str, Any]:  # fmt: skip
     """Write ``<work>/speech/params.npz`` from the capture's speech takes (module docstring),
     with the dataset (``<work>/dataset``) and face model (``<work>/face``) of the same build;
-    returns what it did. A capture without speech takes writes nothing.
+    returns what it did. A capture without speech takes writes nothing. With no ``detector``
+    it only merges the encodings already there (``scripts/rebuild_state.py`` remakes the file
+    from kept encodings) and raises ``AvatarError`` where one is missing or of another key.
 
     ``workers`` (default: the CPU count) encode that many takes at once, each in its own
     process: the fit and the crops are single-threaded numpy, so one process keeps one core
@@ -156,6 +158,11 @@ def speech_params(capture: str | Path, work: str | Path, *, keyframe_every: int,
              [*folder.speech, *(mirror_name(t, c) for c in sets for t in folder.takes)]}
     keys = {n: _key(capture, t, face, shape, keyframe_every) for n, t in takes.items()}
     todo = [n for n, k in keys.items() if _cached(_out(work, n)) != k]
+    if todo and detector is None:
+        raise AvatarError(f"{len(todo)} of the {len(keys)} speech takes and mirrors have no "
+                          f"encoding in {out} of this capture, face model and shape "
+                          f"({', '.join(todo[:3])}{', ...' if len(todo) > 3 else ''}): "
+                          "they need the speech stage")  # fmt: skip
     total = sum(takes[n].n_frames for n in todo)
     report = progress or (lambda frac: None)
     (out / "mirror").mkdir(parents=True, exist_ok=True)
