@@ -250,8 +250,8 @@ class AnimationTrainConfig:
     clip_grad: float | None = 1.0
     """The animation and style2d stages' gradient-norm clip (not in the paper; None: none).
     Unclipped, the cpu config's animation stage on the 24-take default diverged at step 2475 of
-    6000 (loss 1.2 to 765, the style KL 1e2 to 2e5) and had not recovered by step 3000; its
-    gradient norms run 0.2 to 1 with spikes to 3 (docs/animation.md)."""
+    6000 (loss 1.2 to 765, the style KL 1e2 to 2e5) and had not recovered by step 3000
+    (docs/animation.md)."""
     checkpoint_every: int = 500
     seed: int = 0
     autocast_bf16: bool = True
