@@ -13,9 +13,11 @@ evaluations the default's artifacts were scored with:
   sentences and a classifier of the truth windows' motion statistics names the style. A build's
   presets are numbered clusters (no labels), whatever names ``--preset-name`` gave them; each
   is named here after the hidden style most of its k-means cluster's training windows have
-  (``name_clusters``), the evaluator's naming, which it prints as ``--preset-name`` flags;
-* **renderer** (``render_eval.evaluate_set``): PSNR, SSIM and matte IoU of I_out on the
-  validation frames of every camera, beside the raw raster composited by its binary mask.
+  (``name_clusters``), the evaluator's naming, which it prints as ``--preset-name`` flags. The
+  table gives how many presets it scored: the build chooses k by silhouette;
+* **renderer** (``render_eval.evaluate_set``): PSNR, SSIM, matte IoU and matte L1 of I_out on
+  the validation frames of every camera, beside the raw raster composited by its binary mask
+  (the IoU thresholds the matte at 0.5, so a haze over the background shows only in the L1).
 
 The hidden labels come from the shoot's truth folder (``--truth``), which nothing in the build
 reads. The matte is scored as the default's was, against the shoot's true mattes
@@ -166,11 +168,16 @@ def default_figures(artifacts: Path) -> dict[str, Any]:
     rend = json.loads((artifacts / "renderer" / "eval.json").read_text())["results"]
     return {"lip_ratio_vs_lookup": anim["lip_ratio_vs_lookup"],
             "probe": anim["probe"]["accuracy"], "transfer": anim["transfer"]["accuracy"],
+            "presets": len(anim["transfer"]["predictable"]["predicted"]),
             "renderer": rend["held-out frames"]}  # fmt: skip
 
 
-def _iou(figures: dict[str, float], key: str) -> str:
+def _scored(figures: dict[str, float], key: str) -> str:
     return f"{figures[key]:.4f}" if key in figures else "not scored"
+
+
+def _presets(transfer: dict[str, Any]) -> int:
+    return len(transfer["predictable"]["predicted"])
 
 
 def table(build: dict[str, Any], default: dict[str, Any]) -> str:
@@ -182,6 +189,8 @@ def table(build: dict[str, Any], default: dict[str, Any]) -> str:
          f"{build['probe']['accuracy']:.1%}"),
         ("transfer (predictable statistics)", f"{default['transfer']:.1%}",
          f"{build['transfer']['accuracy']:.1%}"),
+        ("presets that transfer scores (6 sentences each)", str(default["presets"]),
+         str(_presets(build["transfer"]))),
         ("PSNR, raw raster (validation frames)", f"{d['raster']['psnr']:.2f} dB",
          f"{r['raster']['psnr']:.2f} dB"),
         ("PSNR, renderer (validation frames)", f"{d['ours']['psnr']:.2f} dB",
@@ -189,10 +198,15 @@ def table(build: dict[str, Any], default: dict[str, Any]) -> str:
         ("PSNR gain over the raw raster", f"{d['ours']['psnr'] - d['raster']['psnr']:+.2f} dB",
          f"{r['ours']['psnr'] - r['raster']['psnr']:+.2f} dB"),
         ("matte IoU, raw raster (true mattes)", f"{d['raster']['iou']:.4f}",
-         _iou(r["raster"], "iou_true")),
+         _scored(r["raster"], "iou_true")),
         ("matte IoU, renderer (true mattes)", f"{d['ours']['iou']:.4f}",
-         _iou(r["ours"], "iou_true")),
-        ("matte IoU, renderer (the build's estimated masks)", "-", _iou(r["ours"], "iou")),
+         _scored(r["ours"], "iou_true")),
+        ("matte IoU, renderer (the build's estimated masks)", "-", _scored(r["ours"], "iou")),
+        # IoU thresholds F at 0.5, so a haze over the background shows only in the L1
+        ("matte L1, raw raster (true mattes, lower is better)",
+         f"{d['raster']['matte_l1']:.4f}", _scored(r["raster"], "matte_l1_true")),
+        ("matte L1, renderer (true mattes, lower is better)", f"{d['ours']['matte_l1']:.4f}",
+         _scored(r["ours"], "matte_l1_true")),
     ]
     lines = ["| figure | today's default (committed) | this build |", "|---|---|---|"]
     return "\n".join(lines + [f"| {a} | {b} | {c} |" for a, b, c in rows])

@@ -281,5 +281,11 @@ def prove_bundle(root: str | Path, text: str = PROVE_TEXT) -> dict[str, Any]:
         raise RenderError(f"{root}: the proof render gave {n} frames for {expected} expected")
     alpha = result.frames[..., 3]
     if not (alpha.max() == 255 and alpha.min() == 0):
-        raise RenderError(f"{root}: the proof render's matte is not a head on a clear background")
+        edge = np.concatenate([alpha[:, :8].ravel(), alpha[:, -8:].ravel(),
+                               alpha[:, :, :8].ravel(), alpha[:, :, -8:].ravel()])  # fmt: skip
+        raise RenderError(f"{root}: the proof render's matte is not a head on a clear "
+                          f"background: its alpha runs {alpha.min()} to {alpha.max()} of 255, "
+                          f"{float(np.median(edge)):.0f} at the median of the frame's 8 px "
+                          "border; it must reach 0 on the background and 255 on the head "
+                          "(a renderer that learnt no matte)")
     return {"frames": n, "expected": expected, "seconds": round(time.perf_counter() - t0, 2)}

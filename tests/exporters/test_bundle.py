@@ -44,3 +44,26 @@ def test_write_bundle_proves_and_replaces_atomically(sources, tmp_path, monkeypa
     assert (out / "manifest.json").read_text() == before  # the old bundle is untouched
     assert (tmp_path / "avatar.partial" / "manifest.json").is_file()  # left for a look
     assert json.loads(before)["style_map"]["box"][2] > 0
+
+
+def test_a_proof_whose_matte_never_clears_is_refused_with_its_figures(monkeypatch) -> None:
+    """The matte of the default's first rebuild (issue 24) hazed the whole background (alpha 1
+    at least, 22 at the median): the proof says so in figures."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import avatar_runtime.session as session
+    from exporters.bundle import prove_bundle
+
+    frames = np.zeros((10, 64, 64, 4), np.uint8)
+    frames[..., 3] = 9  # haze
+    frames[:, 16:48, 16:48, 3] = 255  # the head
+    fake = SimpleNamespace(frames=frames, expected_frames=10)
+    monkeypatch.setattr(session, "render_offline", lambda root, text, size: fake)
+    default = Path(__file__).resolve().parents[2] / "avatars" / "default"
+    with pytest.raises(RenderError, match=r"alpha runs 9 to 255 of 255, 9 at the median"):
+        prove_bundle(default)
+    frames[..., 3][frames[..., 3] == 9] = 0  # cleared: proven
+    assert prove_bundle(default)["frames"] == 10

@@ -41,6 +41,28 @@ def test_the_build_goes_through_every_stage_from_the_capture_alone(built):
     assert not np.array_equal(head.vertices, build_head()[0].vertices)
 
 
+def test_a_built_bundles_style_encoder_gives_the_trained_encoders_z_style(built):
+    """A style from an example (``StyleLibrary``, ``avatar style-from``) on a built bundle: its
+    exported style encoder gives a window's z_style as the build's torch encoder does."""
+    from avatar_runtime.bundle import Role, load_bundle
+    from avatar_runtime.session.named_styles import StyleLibrary
+    from exporters.capture_build import training_params
+    from training.animation_infer import load_animation_models, style_of
+
+    _, out, _ = built
+    work = out.with_name("actor1.build")
+    models, _ = load_animation_models(work / "animation")
+    x = np.concatenate(list(training_params(work).x.values()))
+    with load_bundle(out) as b:
+        library = StyleLibrary(b.model(Role.STYLE_ENCODER), set(b.manifest.styles),
+                               b.manifest.fps)  # fmt: skip
+        for start, frames in ((0, 100), (50, 150), (0, len(x))):
+            window = x[start:start + frames]
+            got = library.encode(window)
+            assert got.shape == (128,) and got.dtype == np.float32
+            np.testing.assert_allclose(got, style_of(models, [window])[0], atol=1e-4)
+
+
 def test_the_speech_takes_train_the_animation_model_beside_the_takes(built, monkeypatch):
     """The speech stage encodes the speech takes (two at once, in two processes) with the build's
     face model; the animation model trains on them and the take; a rerun keeps the encoded
