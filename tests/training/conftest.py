@@ -9,6 +9,15 @@ from pathlib import Path
 import pytest
 
 SPEECH_FRAMES = 100
+BUILT_TIMEOUT_S = 600
+"""The timeout of a test that uses ``built``: the first to run also makes it, a tiny build of
+every stage that took 193 to 248 s on the AMD EPYC (2026-12-25), near the suite's 300."""
+
+
+def pytest_collection_modifyitems(items) -> None:
+    for item in items:
+        if "built" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.timeout(BUILT_TIMEOUT_S))
 
 
 @pytest.fixture(scope="session")
