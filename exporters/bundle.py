@@ -287,5 +287,5 @@ def prove_bundle(root: str | Path, text: str = PROVE_TEXT) -> dict[str, Any]:
                           f"background: its alpha runs {alpha.min()} to {alpha.max()} of 255, "
                           f"{float(np.median(edge)):.0f} at the median of the frame's 8 px "
                           "border; it must reach 0 on the background and 255 on the head "
-                          "(a renderer that learnt no matte)")
+                          "(the renderer's matte leaves a haze, or never fills the head)")
     return {"frames": n, "expected": expected, "seconds": round(time.perf_counter() - t0, 2)}
