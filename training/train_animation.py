@@ -86,17 +86,18 @@ class Stage:
         models: every model of the run (all are saved; ``trained`` are optimized).
         trained: the names of the models this stage trains.
         lr, steps: Adam's learning rate and the stage's steps.
+        clip: the gradient-norm clip, or None.
         config: the run config (for the meta and the decay schedule).
         data_hash: the parameters' data hash.
     """
 
     def __init__(self, name: str, out_dir: Path, models: dict[str, nn.Module],
-                 trained: tuple[str, ...], lr: float, steps: int,
+                 trained: tuple[str, ...], lr: float, steps: int, clip: float | None,
                  config: AnimationTrainConfig, data_hash: str) -> None:
         self.name, self.out_dir, self.models, self.trained = name, out_dir, models, trained
         self.steps, self.config, self.data_hash = steps, config, data_hash
         self.params = [p for n in trained for p in models[n].parameters()]
-        self.clip = None if name == "priors" else config.clip_grad
+        self.clip = clip
         self.opt = torch.optim.Adam(self.params, lr=lr)
         self.sched = torch.optim.lr_scheduler.ExponentialLR(self.opt, config.gamma)
         self.gen = torch.Generator().manual_seed(config.seed + STAGES.index(name))
@@ -293,16 +294,16 @@ def train_animation(
 
     anim_trained = ("style_encoder", "animation_net") if c.use_style else ("animation_net",)
     plan = [
-        ("priors", ("eyes_prior", "pose_prior"), c.lr_prior, c.prior_steps, prior_loss,
+        ("priors", ("eyes_prior", "pose_prior"), c.lr_prior, c.prior_steps, None, prior_loss,
          on_validation(prior_loss)),
-        ("animation", anim_trained, c.lr_anim, c.anim_steps, anim_loss,
+        ("animation", anim_trained, c.lr_anim, c.anim_steps, c.clip_grad, anim_loss,
          on_validation(anim_loss)),
     ]
     if c.use_style:
-        plan.append(("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, style2d_loss,
-                     None))
-    for name, trained, lr, steps, loss_fn, val_fn in plan:
-        stage = Stage(name, out, models, trained, lr, steps, c, params.data_hash)
+        plan.append(("style2d", ("style_vae_2d",), c.lr_style2d, c.style2d_steps, c.clip_grad,
+                     style2d_loss, None))
+    for name, trained, lr, steps, clip, loss_fn, val_fn in plan:
+        stage = Stage(name, out, models, trained, lr, steps, clip, c, params.data_hash)
         stage.resume()
         stage.run(loss_fn, val_fn, progress=progress)
     return models

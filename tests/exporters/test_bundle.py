@@ -48,7 +48,7 @@ def test_write_bundle_proves_and_replaces_atomically(sources, tmp_path, monkeypa
 
 def test_a_proof_whose_matte_never_clears_is_refused_with_its_figures(monkeypatch) -> None:
     """The matte of the default's first rebuild (issue 24) hazed the whole background (alpha 1
-    at least, 22 at the median): the proof says so in figures."""
+    at least, 12 at the median of the border): the proof says so in figures."""
     from pathlib import Path
     from types import SimpleNamespace
 
