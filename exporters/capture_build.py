@@ -256,17 +256,19 @@ def _build(capture: Path, out: Path, work: Path, cfg: BuildConfig, name: str | N
 def outdated(done: dict[str, Any]) -> dict[str, str]:
     """The finished stages of ``done`` that an older build made in a way this one does not
     reuse, each with why: a renderer trained on render pairs older than ``PAIRS_FORMAT``
-    (before the colour calibration), or one that shipped its run's last weights rather than its
-    best validation's (``kept_step``; its run resumes finished, so only the choice is redone).
-    ``scripts/rebuild_state.py`` applies the same rule to what it keeps."""
+    (before the colour calibration or the plate's exposure), or one that shipped its run's
+    last weights rather than its best validation's (``kept_step``; its run resumes finished,
+    so only the choice is redone). ``scripts/rebuild_state.py`` applies the same rule to what
+    it keeps."""
     from training.data.render_pairs import PAIRS_FORMAT
 
     rendered = done.get("renderer")
     if rendered is None:
         return {}
     if rendered.get("pairs") != PAIRS_FORMAT:
-        return {"renderer": "the render pairs' format changed (the captured frames are "
-                "colour-calibrated now): the renderer stage and those that need it run again"}
+        return {"renderer": f"the render pairs' format changed ({rendered.get('pairs')} to "
+                f"{PAIRS_FORMAT}: the plate at each frame's exposure now): the renderer stage "
+                "and those that need it run again"}
     if "kept_step" not in rendered:
         return {"renderer": "the renderer stage ships its run's best validation weights now, "
                 "not its last: it and the stages that need it run again"}

@@ -332,6 +332,9 @@ class RendererTrainConfig:
     w_pri: float = 0.1
     w_bin: float = 0.1
     w_reg: float = 0.001
+    w_clear: float = 0.0
+    """Weight of E_clear, the L1 of F off the dilated raster mask (ours; 0 is the paper's loss,
+    and what a run saved before the field means). The cpu preset uses 0.1."""
     ramp_start: int = 5000
     """w_bin and w_adv are 0 before this step (paper: 5000) ..."""
     ramp_end: int = 6000
@@ -365,9 +368,9 @@ class RendererTrainConfig:
 RENDERER_PRESETS: dict[str, RendererTrainConfig] = {
     "paper": RendererTrainConfig(net=RendererNetConfig(filters=64), steps=93000, decay_every=3100,
                                  disc_channels=(64, 128, 256)),
-    "cpu": RendererTrainConfig(),
+    "cpu": RendererTrainConfig(w_clear=0.1),
     "tiny": RendererTrainConfig(
-        net=RendererNetConfig(levels=3, filters=4, factor=2), steps=2, batch=2,
+        net=RendererNetConfig(levels=3, filters=4, factor=2), steps=2, batch=2, w_clear=0.1,
         disc_channels=(4, 8), ramp_start=0, ramp_end=1, val_frames=4, log_every=1,
         checkpoint_every=1, autocast_bf16=False,
     ),
@@ -375,7 +378,7 @@ RENDERER_PRESETS: dict[str, RendererTrainConfig] = {
 
 #: The paper's ablations (Fig. 8), each a change of the run config with the same budget.
 RENDERER_ABLATIONS: dict[str, dict[str, Any]] = {
-    "no-mask-reg": {"w_pri": 0.0, "w_bin": 0.0},
+    "no-mask-reg": {"w_pri": 0.0, "w_bin": 0.0, "w_clear": 0.0},
     "direct": {"net": {"head": "direct"}},
 }
 

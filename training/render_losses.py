@@ -1,8 +1,13 @@
 """The neural renderer's losses (paper Sec. 3.1 and 3.1.1, eq. 2-6).
 
-E = w_vgg E_vgg + w_adv E_adv + w_pri E_pri + w_bin E_bin + w_reg E_reg, with w_bin and w_adv 0
-for the first ``ramp_start`` steps and ramped linearly to their value by ``ramp_end``
-(``ramped``).
+E = w_vgg E_vgg + w_adv E_adv + w_pri E_pri + w_bin E_bin + w_reg E_reg (+ w_clear E_clear), with
+w_bin and w_adv 0 for the first ``ramp_start`` steps and ramped linearly to their value by
+``ramp_end`` (``ramped``).
+
+E_clear is ours, not the paper's: the L1 of F outside the dilated raster mask. The prior's
+squared term there has a gradient of 2F, which vanishes on a faint haze that the composite over
+the plate does not show (F = 0.05 costs 0.0025), so a 6500-step run left F near 12/255 over the
+whole background (docs/renderer.md, "The clear background").
 
 The perceptual term E_vgg is VGG-16 features (Johnson et al. 2016) when a torchvision-layout
 VGG-16 weights file is configured (``VGGPerceptual``). No pretrained weights can be downloaded
@@ -168,6 +173,12 @@ def eroded_dilated(mask: torch.Tensor, erode: int, dilate: int) -> tuple[torch.T
 def mask_prior(f: torch.Tensor, m_e: torch.Tensor, m_d: torch.Tensor) -> torch.Tensor:
     """E_pri = |F o M_e - M_e|^2 + |F o (1 - M_d)|^2 (paper eq. 4), mean per pixel."""
     return ((f * m_e - m_e).square() + (f * (1.0 - m_d)).square()).mean()
+
+
+def background_clear(f: torch.Tensor, m_d: torch.Tensor) -> torch.Tensor:
+    """E_clear = |F o (1 - M_d)|_1, mean per pixel: the L1 form of the prior's outer term, whose
+    pull toward 0 does not fade as F does."""
+    return (f * (1.0 - m_d)).abs().mean()
 
 
 def binarization(f: torch.Tensor) -> torch.Tensor:

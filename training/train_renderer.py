@@ -4,7 +4,7 @@ Per step, on a random batch of training pairs (``RenderPairs``), each pair moved
 random scale, rotation and translation (I_orig, captured frame and plate together; zeros outside):
 
     E = w_vgg E_vgg(I_out, captured) + w_adv(step) E_adv + w_pri E_pri(F; M_e, M_d)
-        + w_bin(step) E_bin(F) + w_reg |I_corr|
+        + w_bin(step) E_bin(F) + w_reg |I_corr| + w_clear E_clear(F; M_d)
 
 with I_out = alpha I_orig + beta I_corr + gamma I_backg, F = alpha + beta, M the raster mask,
 and w_adv, w_bin ramped in from ``ramp_start`` to ``ramp_end``. The patch discriminator is
@@ -13,7 +13,8 @@ least-squares step per generator step once w_adv > 0.
 
 A run directory holds the checkpoint ``last`` (weights, optimizer, schedule and RNG states: a
 killed run resumes bit-exact) and ``losses.png``. At every checkpoint a fixed set of validation
-frames is scored (PSNR of I_out, matte IoU); the full evaluation is
+frames is scored (PSNR of I_out, matte IoU, and the haze: the mean F off the dilated raster
+mask, which the IoU's threshold hides); the full evaluation is
 ``training/evaluate/render_eval.py``. The weights of the best validation PSNR so far are kept
 as ``best`` (weights and meta only): ``avatar build`` ships those. On a capture whose frames
 the raster is far from, the adversarial term's ramp can cost more than the 500 steps after it
@@ -43,6 +44,7 @@ from training.models.patch_discriminator import PatchDiscriminator, lsgan_d_loss
 from training.models.renderer_unet import NeuralRenderer, composite, foreground
 from training.plots import plot_history
 from training.render_losses import (
+    background_clear,
     binarization,
     eroded_dilated,
     mask_prior,
@@ -54,7 +56,8 @@ from training.step_loop import bf16_autocast, gan_state, resume_gan, run_steps, 
 CHECKPOINT = "last"
 #: The weights of the best validation PSNR so far (``RendererTrainer.save``).
 BEST = "best"
-LOSS_TERMS = ("perc", "adv_g", "pri", "bin", "reg", "adv_d")
+LOSS_TERMS = ("perc", "adv_g", "pri", "bin", "reg", "clear", "adv_d")
+VAL_METRICS = ("psnr", "iou", "haze")
 _RESUME_FREE = ("log_every", "checkpoint_every", "steps")
 
 
@@ -126,7 +129,7 @@ class RendererTrainer:
         self.best_psnr = -math.inf
         """The validation PSNR of ``best``, the checkpoint of the best so far."""
         self.history: dict[str, list[float]] = {"step": [], **{k: [] for k in LOSS_TERMS}}
-        self.val_history: dict[str, list[float]] = {"step": [], "psnr": [], "iou": []}
+        self.val_history: dict[str, list[float]] = {"step": [], **{k: [] for k in VAL_METRICS}}
         n = min(config.val_frames, len(val))
         self.val_rows = np.linspace(0, len(val) - 1, n).round().astype(int)
         self.val_masks = val.true_masks(self.val_rows)
@@ -148,6 +151,9 @@ class RendererTrainer:
         resumed = resume_gan(self, "net", CHECKPOINT,
                              lambda c: to_dict(config_from_dict(RendererTrainConfig, c)),
                              _RESUME_FREE)  # fmt: skip
+        for hist, keys in ((self.history, LOSS_TERMS), (self.val_history, VAL_METRICS)):
+            for k in keys:  # a run saved before the term or metric: NaN where unrecorded
+                hist.setdefault(k, [math.nan] * len(hist["step"]))
         if resumed and has_checkpoint(self.out_dir, BEST):
             self.best_psnr = load_checkpoint(self.out_dir, BEST)[1]["metrics"]["psnr"]
         elif resumed and self.val_history["step"]:
@@ -180,12 +186,12 @@ class RendererTrainer:
         i_out = composite(out, plate)
         f = foreground(out)
         perc = self.perc(i_out, target)
-        pri, binar = mask_prior(f, m_e, m_d), binarization(f)
+        pri, binar, clear = mask_prior(f, m_e, m_d), binarization(f), background_clear(f, m_d)
         if self.model.head == "weights":
             reg = out["i_corr_raw"].abs().mean()
         else:  # the direct head's colour is not a correction: regularize its change
             reg = 2.0 * (out["i_corr"] - out["i_in"]).abs().mean()
-        loss = c.w_vgg * perc + c.w_pri * pri + w_bin * binar + c.w_reg * reg
+        loss = c.w_vgg * perc + c.w_pri * pri + w_bin * binar + c.w_reg * reg + c.w_clear * clear
         adv_g = torch.zeros(())
         if w_adv > 0:
             with self._autocast():
@@ -206,26 +212,31 @@ class RendererTrainer:
             self.opt_d.step()
         self.step += 1
         return {"perc": perc.item(), "adv_g": adv_g.item(), "pri": pri.item(),
-                "bin": binar.item(), "reg": reg.item(), "adv_d": adv_d.item()}
+                "bin": binar.item(), "reg": reg.item(), "clear": clear.item(),
+                "adv_d": adv_d.item()}
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
-        """PSNR (dB) of I_out against the captured frames and matte IoU (F > 0.5) on the fixed
-        validation frames."""
+        """PSNR (dB) of I_out against the captured frames, matte IoU (F > 0.5) and the haze
+        (mean F off the raster mask dilated as for E_pri) on the fixed validation frames."""
         self.model.eval()
-        se, inter, union = [], 0.0, 0.0
+        se, inter, union, haze, off = [], 0.0, 0.0, 0.0, 0.0
         for i in range(0, len(self.val_rows), 8):
             rows = self.val_rows[i:i + 8]
             iorig, frames, plates = (to_tensor(a) for a in self.val.get(rows))
             out = self.model(iorig)
             i_out = composite(out, plates).clamp(0, 1)
             se += (i_out - frames).square().mean(dim=(1, 2, 3)).tolist()
-            fg = foreground(out)[:, 0] > 0.5
+            f = foreground(out)
+            outside = 1.0 - eroded_dilated((iorig[:, 3:4] > 0.5).float(), 0, self.dilate)[1]
+            haze += float((f * outside).sum())
+            off += float(outside.sum())
+            fg = f[:, 0] > 0.5
             true = torch.from_numpy(self.val_masks[i:i + 8])
             inter += float((fg & true).sum())
             union += float((fg | true).sum())
         psnr = float(np.mean([10 * math.log10(1.0 / max(e, 1e-10)) for e in se]))
-        return {"psnr": psnr, "iou": inter / max(union, 1.0)}
+        return {"psnr": psnr, "iou": inter / max(union, 1.0), "haze": haze / max(off, 1.0)}
 
     def save(self, metrics: dict[str, float]) -> None:
         """Write ``best`` where the validation PSNR is the best so far (first: a run killed

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from training.data.colour_gains import calibrate, camera_gains, frame_ratios
+from training.data.colour_gains import calibrate, camera_gains, frame_ratios, plate_ratios
 
 T, SIZE, FPS = 50, 64, 25.0
 
@@ -81,3 +81,42 @@ def test_calibrate_divides_rounds_and_clips():
     images = np.array([[[[100, 200, 250]]]], np.uint8)
     out = calibrate(images, np.array([[2.0, 0.5, 1.0]], np.float32))
     assert out.dtype == np.uint8 and out.tolist() == [[[[50, 255, 250]]]]
+
+
+def _plate(rng) -> np.ndarray:
+    """(SIZE, SIZE, 3) uint8: a textured wall."""
+    return rng.integers(70, 200, (SIZE, SIZE, 3)).astype(np.uint8)
+
+
+def test_the_plate_ratios_are_each_frames_exposure_over_its_plates():
+    rng = np.random.default_rng(3)
+    iorig, plate = _raster(rng), _plate(rng)
+    t = np.arange(T)[:, None]
+    drift = np.array([[0.95, 0.9, 1.05]]) + 0.03 * np.sin(t / 8.0)  # the camera's, slow
+    frames = _shoot(np.concatenate([np.broadcast_to(plate, iorig[..., :3].shape),
+                                    iorig[..., 3:]], -1), drift)
+    face = iorig[..., 3] > 0
+    frames[face] = iorig[..., :3][face]  # the actor in front: not the wall's colour
+    frames[:, :4] = 255  # a blown-out strip of the wall
+    ratios = plate_ratios(iorig, frames, plate)
+    assert ratios.dtype == np.float32 and ratios.shape == (T, 3)
+    np.testing.assert_allclose(ratios, drift, rtol=0.01)
+    # the plate brought to a frame's exposure is that frame's background
+    wall = ~face[0]
+    wall[:4] = False
+    at = _shoot(np.concatenate([np.broadcast_to(plate, iorig[..., :3].shape)[:1],
+                                iorig[:1, ..., 3:]], -1), ratios[:1])[0]
+    assert np.abs(at[wall].astype(int) - frames[0][wall]).max() <= 2
+
+
+def test_a_frame_all_actor_takes_its_neighbours_plate_ratio_and_none_is_refused():
+    rng = np.random.default_rng(4)
+    iorig, plate = _raster(rng), _plate(rng)
+    frames = _shoot(np.concatenate([np.broadcast_to(plate, iorig[..., :3].shape),
+                                    iorig[..., 3:]], -1), np.full((T, 3), 0.9))
+    close = iorig.copy()
+    close[20:25, ..., 3] = 255  # the actor fills the frame: no wall to compare
+    np.testing.assert_allclose(plate_ratios(close, frames, plate), 0.9, rtol=0.01)
+    close[..., 3] = 255
+    with pytest.raises(ValueError, match="no frame shows enough background"):
+        plate_ratios(close, frames, plate)

@@ -22,6 +22,7 @@ from training.models.renderer_unet import (
 from training.render_losses import (
     PyramidSSIM,
     VGGPerceptual,
+    background_clear,
     binarization,
     eroded_dilated,
     mask_prior,
@@ -111,6 +112,7 @@ def test_the_network_input_is_the_raster_smoothed_only_at_the_border() -> None:
 def test_loss_weight_schedule_follows_the_paper() -> None:
     c = RENDERER_PRESETS["cpu"]
     assert (c.w_vgg, c.w_adv, c.w_pri, c.w_bin, c.w_reg) == (1.0, 0.1, 0.1, 0.1, 0.001)
+    assert c.w_clear == 0.1 and RENDERER_PRESETS["paper"].w_clear == 0.0  # E_clear is ours
     assert (c.ramp_start, c.ramp_end, c.lr, c.gamma, c.batch) == (5000, 6000, 1e-4, 0.95, 4)
     assert RENDERER_PRESETS["paper"].net.filters == 64 and RENDERER_PRESETS["paper"].net.levels == 5
     assert [ramped(s, 0.1, 5000, 6000) for s in (0, 4999, 5000)] == [0.0, 0.0, 0.0]
@@ -129,6 +131,20 @@ def test_mask_losses() -> None:
     assert binarization(torch.full_like(mask, 0.5)) == pytest.approx(0.5)
     assert binarization(torch.full_like(mask, 0.2)) == pytest.approx(0.2)
     assert binarization(torch.full_like(mask, 0.9)) == pytest.approx(0.1)
+    off = float((1 - m_d).mean())
+    assert background_clear(mask, m_d) == 0 and off > 0
+    assert background_clear(torch.full_like(mask, 0.05), m_d) == pytest.approx(0.05 * off)
+    # its pull on a faint haze is the same as on a strong one; the prior's square fades with F
+    grads = []
+    for level in (0.01, 0.3):
+        f = torch.full_like(mask, level).requires_grad_()
+        background_clear(f, m_d).backward()
+        outside = (1 - m_d).bool()
+        grads.append(f.grad[outside].mean().item())
+        f.grad = None
+        mask_prior(f, m_e, m_d).backward()
+        grads.append(f.grad[outside].mean().item())
+    assert grads[0] == pytest.approx(grads[2]) and grads[1] < grads[3] / 10
 
 
 def test_perceptual_substitute_and_configured_vgg(tmp_path) -> None:
@@ -170,7 +186,7 @@ def test_profiles_count_flops_and_parameters() -> None:
 def test_ablation_presets() -> None:
     assert renderer_preset("cpu", ablation="direct").net.head == "direct"
     c = renderer_preset("cpu", ablation="no-mask-reg")
-    assert (c.w_pri, c.w_bin, c.steps) == (0.0, 0.0, RENDERER_PRESETS["cpu"].steps)
+    assert (c.w_pri, c.w_bin, c.w_clear, c.steps) == (0.0, 0.0, 0.0, RENDERER_PRESETS["cpu"].steps)
     with pytest.raises(KeyError, match="unknown renderer ablation"):
         renderer_preset("cpu", ablation="nope")
     with pytest.raises(ValueError, match="unknown renderer head"):
@@ -260,6 +276,7 @@ def test_tiny_profile_trains_two_steps_resumes_and_exports(tiny_pairs, tmp_path,
     _, meta, _ = load_checkpoint(run, "last")
     assert meta["step"] == 2 and meta["perceptual"] == "pyramid-ssim-l1" and meta["size"] == 96
     assert len(meta["history"]["step"]) == 2 and meta["history"]["adv_d"][-1] > 0
+    assert meta["history"]["clear"][-1] >= 0 and 0 <= meta["val_history"]["haze"][-1] <= 1
     assert (run / "losses.png").is_file() and (run / "validation.png").is_file()
     assert main([*args, "--out", str(run), "--steps", "3"]) == 0  # resumes from step 2
     assert load_checkpoint(run, "last")[1]["step"] == 3
@@ -320,7 +337,36 @@ def test_render_pairs_older_than_the_colour_calibration_are_refused(tiny_pairs, 
     (other / "pairs.json").write_text(json.dumps(doc))
     (other / "take1" / f"gains_{doc['cameras'][0]}.npy").unlink()
     assert main(args) == 1
-    assert "gains are missing" in capsys.readouterr().err
+    assert "its gains or its plate ratios are missing" in capsys.readouterr().err
+    shutil.copy(pairs / "take1" / f"gains_{doc['cameras'][0]}.npy", other / "take1")
+    (other / "take1" / f"plate_{doc['cameras'][0]}.npy").unlink()
+    assert main(args) == 1
+    assert "plate ratios are missing" in capsys.readouterr().err
+
+
+@pytest.mark.gl
+def test_each_plate_is_read_at_its_frames_exposure(tiny_pairs, tmp_path) -> None:
+    from training.data.colour_gains import calibrate
+    from training.data.dataset import CaptureDataset
+    from training.data.render_pairs import RenderPairs
+
+    data, pairs = tiny_pairs
+    ds = CaptureDataset(data)
+    cam = list(ds.cameras)[0]
+    ratios = np.load(pairs / "take1" / f"plate_{cam}.npy")
+    assert ratios.shape == (75, 3) and ratios.dtype == np.float32 and (ratios > 0).all()
+    other = tmp_path / "pairs"
+    shutil.copytree(pairs, other)
+    scaled = ratios.copy()
+    scaled[10] *= np.float32(0.5)  # frame 10 of take1 shot at half the plate's exposure
+    np.save(other / "take1" / f"plate_{cam}.npy", scaled)
+    read = [RenderPairs(p, ds, [("take1", slice(0, 75))], [cam]) for p in (pairs, other)]
+    gains = read[0].sources[0][6]
+    for rp, r in zip(read, (ratios, scaled), strict=True):
+        want = calibrate(ds.background(cam)[None], gains[10:11] / r[10:11])
+        assert np.array_equal(rp.get([10])[2], want)
+    assert read[1].get([10])[2].mean() < 0.6 * read[0].get([10])[2].mean()
+    assert np.array_equal(read[0].get([11])[2], read[1].get([11])[2])
 
 
 @pytest.mark.gl
@@ -352,7 +398,7 @@ def test_the_best_validation_weights_are_kept(tiny_pairs, tmp_path, monkeypatch)
     data, pairs = tiny_pairs
     scripted = iter([1.0, 3.0, 2.0, 0.0, -1.0])  # validation PSNR at steps 1, 2, 3, 4 and 5
     monkeypatch.setattr(tr.RendererTrainer, "validate",
-                        lambda self: {"psnr": next(scripted), "iou": 0.5})
+                        lambda self: {"psnr": next(scripted), "iou": 0.5, "haze": 0.0})
     run = tmp_path / "run"
     tr.train_renderer(data, pairs, run, renderer_preset("tiny", steps=4), progress=False)
     best, meta, _ = load_checkpoint(run, tr.BEST)
@@ -370,7 +416,7 @@ def test_the_best_validation_weights_are_kept(tiny_pairs, tmp_path, monkeypatch)
     for f in run.glob(f"{tr.BEST}.*"):
         f.unlink()
     monkeypatch.setattr(tr.RendererTrainer, "validate",
-                        lambda self: {"psnr": next(scripted), "iou": 0.5})
+                        lambda self: {"psnr": next(scripted), "iou": 0.5, "haze": 0.0})
     tr.train_renderer(data, pairs, run, renderer_preset("tiny", steps=5), progress=False)
     assert load_checkpoint(run, tr.BEST)[1]["step"] == 4  # its 0.0 beats step 5's -1.0
 

@@ -20,6 +20,12 @@ smoothed over ``SMOOTH_S`` seconds (drifts are slow; the ratio of one frame is n
 reference is the most frontal camera (``frontal_camera``), which serving renders from. The
 reference's own drift stays in its frames: nothing says which of its frames is right.
 
+The clean plate is one still at one exposure, while the frames drift from it. A plate at another
+exposure than its frame is a background the renderer can match only with a haze of foreground
+over all of it (a rebuild's matte sat near 15/255 off the head: docs/renderer.md, "The clear
+background"). ``plate_ratios`` measures each frame's colour over its plate's on the background,
+far from the raster mask, and ``RenderPairs`` brings the plate to its frame's exposure with it.
+
 ``RenderPairs`` divides each captured frame and its camera's plate by the gain of that frame
 (``calibrate``); training, validation and every evaluation of the renderer read them so.
 """
@@ -27,7 +33,7 @@ reference's own drift stays in its frames: nothing says which of its frames is r
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import binary_erosion, gaussian_filter1d
+from scipy.ndimage import binary_erosion, gaussian_filter1d, maximum_filter
 
 ERODE_PX = 4
 """The raster mask is eroded this far (at 256 px) before colours are compared: its silhouette
@@ -40,6 +46,9 @@ MIN_PIXELS = 200
 """A frame with fewer usable pixels has no ratio of its own (it takes its neighbours')."""
 SMOOTH_S = 1.0
 """The gains are smoothed over this many seconds (Gaussian sigma)."""
+BACKGROUND_PX = 32
+"""A plate and its frame are compared this far (at 256 px) from the raster mask and further:
+past the hair the mesh lacks and the head's cast shadow (``training/data/capture.py``)."""
 
 
 def frontal_camera(ds) -> str:
@@ -98,11 +107,52 @@ def camera_gains(ratios: dict[str, np.ndarray], reference: str,
         if not ok.any():
             raise ValueError(f"camera {cam} sees no face beside {reference} in any frame: its "
                              "colours cannot be calibrated")
-        t = np.arange(len(rel))
-        filled = np.stack([np.interp(t, t[ok], rel[ok, c]) for c in range(3)], axis=1)
-        out[cam] = np.exp(gaussian_filter1d(filled, SMOOTH_S * fps, axis=0,
-                                            mode="nearest")).astype(np.float32)
+        out[cam] = _filled_smoothed(rel, ok, SMOOTH_S * fps)
     return out
+
+
+def _filled_smoothed(log_ratio: np.ndarray, ok: np.ndarray, sigma: float) -> np.ndarray:
+    """exp of (T, 3) log ratios with the rows not ``ok`` taken from the nearest that are,
+    smoothed by a Gaussian of ``sigma`` frames (none at 0); float32."""
+    t = np.arange(len(log_ratio))
+    filled = np.stack([np.interp(t, t[ok], log_ratio[ok, c]) for c in range(3)], axis=1)
+    if sigma > 0:
+        filled = gaussian_filter1d(filled, sigma, axis=0, mode="nearest")
+    return np.exp(filled).astype(np.float32)
+
+
+def plate_ratios(iorig: np.ndarray, frames: np.ndarray, plate: np.ndarray) -> np.ndarray:
+    """(T, 3) float32 captured over plate colour per frame and channel: the median of their
+    ratio over the background (``BACKGROUND_PX`` and further from the raster mask, without the
+    plate's dark and the frame's saturated pixels), at half resolution, gaps filled from the
+    nearest frames. Not smoothed: a frame's median over thousands of wall pixels is already
+    steady, and a smoothing over ``SMOOTH_S`` would flatten a drift of a few seconds' period.
+    The plate times these is the background at each frame's exposure and white balance.
+
+    Args:
+        iorig: (T, H, W, 4) uint8, the raster RGB with its binary mask as alpha.
+        frames: (T, H, W, 3) uint8, the captured frames of the same camera.
+        plate: (H, W, 3) uint8, the camera's clean plate.
+
+    Raises:
+        ValueError: no frame shows enough background (``MIN_PIXELS``) to compare.
+    """
+    reach = max(1, round(BACKGROUND_PX * iorig.shape[1] / 256))
+    p = plate[::2, ::2].astype(np.float32)
+    lit = (p >= DARK).all(-1)
+    log_r = np.zeros((len(iorig), 3))
+    ok = np.zeros(len(iorig), bool)
+    for t in range(len(iorig)):
+        near = maximum_filter(np.asarray(iorig[t, ::2, ::2, 3]) > 127, size=reach + 1)
+        frame = np.asarray(frames[t, ::2, ::2])
+        use = ~near & lit & (frame < SATURATED).all(-1)
+        if use.sum() >= MIN_PIXELS:
+            log_r[t] = np.log(np.median(np.maximum(frame[use], 0.5) / p[use], axis=0))
+            ok[t] = True
+    if not ok.any():
+        raise ValueError("no frame shows enough background beside the clean plate to match "
+                         "the plate's exposure to the frames'")
+    return _filled_smoothed(log_r, ok, 0.0)
 
 
 def calibrate(images: np.ndarray, gains: np.ndarray) -> np.ndarray:

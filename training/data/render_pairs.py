@@ -9,6 +9,8 @@ reconstruction error). ``build_render_pairs`` writes, into ``out``:
 * ``{take}/iorig_{camera}.npy``: (T, H, W, 4) uint8, RGB + the binary raster mask as alpha;
 * ``{take}/gains_{camera}.npy``: (T, 3) float32, the camera's colour gains to the reference
   camera (``colour_gains``): ``RenderPairs`` divides the captured frames and plates by them;
+* ``{take}/plate_{camera}.npy``: (T, 3) float32, each captured frame's colour over the camera's
+  clean plate (``plate_ratios``): ``RenderPairs`` brings the plate to each frame's exposure;
 * ``heldout/``: a camera angle no training camera has (``HELDOUT_YAW_DEG`` degrees yaw,
   ``HELDOUT_PITCH_DEG`` pitch), captured by the synthetic actor's rig over the validation frames:
   ``frames.npy``, ``masks.npy`` (ground truth, evaluation only), ``iorig.npy``,
@@ -32,13 +34,20 @@ import numpy as np
 from tqdm import tqdm
 
 from avatar_runtime.render.camera import PinholeCamera
-from training.data.colour_gains import calibrate, camera_gains, frame_ratios, frontal_camera
+from training.data.colour_gains import (
+    calibrate,
+    camera_gains,
+    frame_ratios,
+    frontal_camera,
+    plate_ratios,
+)
 from training.data.dataset import CaptureDataset, DatasetError, sha256_file
 from training.face_params import POSE, decode_params, load_params
 
 PAIRS = "pairs.json"
-PAIRS_FORMAT = "avatar-render-pairs/2"
-"""/2: the captured frames are colour-calibrated to a reference camera (``colour_gains``)."""
+PAIRS_FORMAT = "avatar-render-pairs/3"
+"""/2: the captured frames are colour-calibrated to a reference camera (``colour_gains``); /3:
+the plate is brought to each frame's exposure (``plate_ratios``)."""
 HELDOUT = "heldout"
 HELDOUT_NAME = "cam_heldout"
 HELDOUT_YAW_DEG = 22.5
@@ -127,16 +136,20 @@ def build_render_pairs(data: str | Path, face: str | Path, out: str | Path, *,
 
 def _write_gains(ds: CaptureDataset, take: str, iorig: dict[str, np.ndarray], reference: str,
                  out: Path) -> dict[str, list[float]]:
-    """Every camera's colour gains over ``take`` into ``{take}/gains_{camera}.npy``; returns
-    their means (for ``pairs.json``)."""
+    """Every camera's colour gains over ``take`` into ``{take}/gains_{camera}.npy`` and its
+    frames' colour over its plate into ``{take}/plate_{camera}.npy``; returns the gains' means
+    (for ``pairs.json``)."""
     opened = ds.take(take)
     ratios = {c: frame_ratios(a, opened.frames(c)) for c, a in iorig.items()}
     try:
         gains = camera_gains(ratios, reference, ds.fps)
+        plates = {c: plate_ratios(a, opened.frames(c), ds.background(c))
+                  for c, a in iorig.items()}  # fmt: skip
     except ValueError as exc:
         raise DatasetError(f"take {take}: {exc}") from exc
     for c, g in gains.items():
         np.save(out / take / f"gains_{c}.npy", g)
+        np.save(out / take / f"plate_{c}.npy", plates[c])
     return {c: [round(float(v), 4) for v in g.mean(0)] for c, g in gains.items()}
 
 
@@ -178,8 +191,9 @@ def _heldout(ds: CaptureDataset, x: dict[str, np.ndarray], raster, mouth, eyes, 
 
 class RenderPairs:
     """Frames of the renderer's training pairs: I_orig, the captured frame and the camera's
-    clean plate, the two colour-calibrated to the reference camera (``colour_gains``), over the
-    frame ranges ``ranges`` (``CaptureDataset.split``) of ``cameras``.
+    clean plate at the frame's exposure, the two colour-calibrated to the reference camera
+    (``colour_gains``), over the frame ranges ``ranges`` (``CaptureDataset.split``) of
+    ``cameras``.
 
     Raises:
         DatasetError: the pairs were rendered from another dataset or in an older format, or a
@@ -204,7 +218,7 @@ class RenderPairs:
         self.sources: list[tuple[np.ndarray, np.ndarray, np.ndarray, str, str, int,
                                  np.ndarray]] = []
         """Per (camera, frame range): (I_orig, frames, plate, take, camera, first frame, colour
-        gains)."""
+        gains, the frames' colour over the plate)."""
         self._takes = {name: ds.take(name) for name, _ in ranges}
         starts = [0]
         for cam in cameras:
@@ -212,13 +226,14 @@ class RenderPairs:
             for take_name, sl in ranges:
                 path = pairs / take_name / f"iorig_{cam}.npy"
                 gains = path.with_name(f"gains_{cam}.npy")
-                if not (path.is_file() and gains.is_file()):
-                    raise DatasetError(f"{path} or its gains are missing: the pairs are "
-                                       "incomplete (run avatar render-pairs again)")
+                exposure = path.with_name(f"plate_{cam}.npy")
+                if not (path.is_file() and gains.is_file() and exposure.is_file()):
+                    raise DatasetError(f"{path}, its gains or its plate ratios are missing: the "
+                                       "pairs are incomplete (run avatar render-pairs again)")
                 iorig = np.load(path, mmap_mode="r")
                 frames = self._takes[take_name].frames(cam)
                 self.sources.append((iorig, frames, plate, take_name, cam, sl.start,
-                                     np.load(gains)))
+                                     np.load(gains), np.load(exposure)))
                 starts.append(starts[-1] + sl.stop - sl.start)
         self._starts = np.array(starts)
 
@@ -232,12 +247,14 @@ class RenderPairs:
 
     def get(self, indices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(I_orig (B, H, W, 4), captured (B, H, W, 3), plate (B, H, W, 3)), all uint8; the
-        captured frames and plates in the reference camera's colours."""
+        captured frames and plates in the reference camera's colours, each plate at its frame's
+        exposure."""
         rows = [self.locate(int(i)) for i in indices]
         iorig = np.stack([self.sources[s][0][f] for s, f in rows])
         gains = np.stack([self.sources[s][6][f] for s, f in rows])
+        exposure = np.stack([self.sources[s][7][f] for s, f in rows])
         frames = calibrate(np.stack([self.sources[s][1][f] for s, f in rows]), gains)
-        plates = calibrate(np.stack([self.sources[s][2] for s, _ in rows]), gains)
+        plates = calibrate(np.stack([self.sources[s][2] for s, _ in rows]), gains / exposure)
         return iorig, frames, plates
 
     def where(self, i: int) -> tuple[str, str, int]:
