@@ -48,12 +48,22 @@ SPEECH_HASH = "speech/data_hash.json"
 RUNS = ("animation", "renderer")
 """Trainers whose unfinished run (``<stage>-run/``) is kept, to resume."""
 LITE = ("dataset.json", "cameras.json", "backgrounds", "head", "textures")
-DATA_HASHED = {"face": "mouth.json", "renderer": "renderer.json"}
+DATA_HASHED = {"face": "params.npz", "renderer": "renderer.json"}
+"""The kept stages made from the dataset, and the file that names its content hash (the face
+stage's: the hash its parameters were encoded from, ``_reencode_face``)."""
 PER_TAKE = {"fit": "fit", "speech-fit": "speech-fit", "speech": "speech-encoded",
             "speech/mirror": "speech-encoded/mirror"}
 """Work folder -> kept folder of the per-take ``*.npz`` (not the speech stage's merged
 ``params.npz``, nor a ``*.partial.npz`` being written)."""
-"""The kept stages trained on the dataset, and the meta that names its content hash."""
+REENCODED_RMS_SD = 0.05
+"""How far the kept face model's encoding of a dataset made again may sit from the kept one for
+the face to be put back: the RMS over every frame and latent of a part (z_mouth, z_eyes, the
+pose; the worst part), in units of each latent's sd over the kept encoding. A shoot and dataset
+stage made again on another CPU kind do not give the same bytes (llvmpipe's and the BLAS's code
+differ per instruction set): on an AMD EPYC with AVX-512 (2026-12-25) the dataset of the kept
+fits, whose face was trained on an AVX2-only EPYC, re-encoded 0.020 sd RMS off for z_mouth and
+0.016 for z_eyes (0.52 sd at worst), the pose exactly."""
+REENCODED_FILE = "face/reencoded.json"
 
 
 def _copy(src: Path, dst: Path) -> None:
@@ -152,6 +162,65 @@ def _remake_speech(work: Path, saved: Path, kept: dict) -> str | None:
     return None
 
 
+def _avx512() -> str:
+    try:
+        return " (AVX-512)" if " avx512f" in Path("/proc/cpuinfo").read_text() else " (no AVX-512)"
+    except OSError:
+        return ""
+
+
+def _made_from(path: Path) -> str:
+    """The dataset hash that ``path`` (a stage's meta or parameters) names."""
+    if path.suffix == ".npz":
+        import numpy as np
+
+        with np.load(path) as z:
+            return str(z["data_hash"])
+    return json.loads(path.read_text())["data_hash"]
+
+
+def _reencode_face(work: Path, saved: Path) -> str | None:
+    """Put the kept face stage back for a work dataset of other bytes (``REENCODED_RMS_SD``):
+    encode the work dataset with the kept face model, and keep that encoding as the stage's
+    ``params.npz`` if it is within the tolerance of the kept one; returns why not, or None. The
+    models' meta keeps the hash they were trained on; ``face/reencoded.json`` says the rest."""
+    import numpy as np
+
+    from avatar_runtime.session.capacity import cpu_model
+    from training.data.dataset import CaptureDataset
+    from training.face_params import POSE, Z_EYES, Z_MOUTH, encode_takes, load_params, write_params
+    from training.train_face import load_face_model
+
+    ds = CaptureDataset(work / "dataset")
+    old = load_params(saved / "face" / "params.npz")
+    if set(old.x) != {t.name for t in ds.takes()} or old.validation != tuple(
+            ds.manifest["validation"]):  # fmt: skip
+        return "its parameters are of other takes than the dataset's"
+    models = {r: load_face_model(saved / "face", r)[0] for r in ("mouth", "eyes")}
+    x = encode_takes(ds, models)
+    if any(x[t].shape != old.x[t].shape for t in x):
+        return "its parameters are of other frame counts than the dataset's"
+    was = np.concatenate([old.x[t] for t in x])
+    now = np.concatenate([x[t].astype(np.float16).astype(np.float32) for t in x])
+    z = (now - was) / np.maximum(was.std(0), 1e-3)
+    rms = max(float(np.sqrt(np.mean(z[:, part] ** 2))) for part in (Z_MOUTH, Z_EYES, POSE))
+    worst = float(np.abs(z).max())
+    if not rms <= REENCODED_RMS_SD:
+        return (f"it was trained on another dataset, and re-encodes this one {rms:.3f} sd RMS off "
+                f"its parameters (at most {REENCODED_RMS_SD})")
+    shutil.rmtree(work / "face", ignore_errors=True)
+    _copy(saved / "face", work / "face")
+    write_params(work / "face" / "params.npz", ds, x)
+    (work / REENCODED_FILE).write_text(json.dumps({
+        "trained_on": old.data_hash, "encoded_from": ds.content_hash, "rms_sd": round(rms, 4),
+        "max_sd": round(worst, 4), "tolerance_rms_sd": REENCODED_RMS_SD,
+        "machine": f"{cpu_model()}{_avx512()}"}, indent=1) + "\n")
+    print(f"restored the face stage from {saved}, re-encoded: the dataset made again has other "
+          f"bytes than the one it was trained on ({old.data_hash[:12]}...), and its encoding "
+          f"sits {rms:.3f} sd RMS (its worst part; {worst:.2f} at worst) off the kept one")
+    return None
+
+
 def restore(work: Path, saved: Path) -> int:
     """Put ``saved`` back into ``work`` (module docstring), holding it as a build does: not
     while a build runs on it."""
@@ -197,12 +266,15 @@ def _restore(work: Path, saved: Path) -> int:
             waiting.append(stage)
             continue
         meta = DATA_HASHED.get(stage)
-        if meta is not None:
-            trained_on = json.loads((saved / stage / meta).read_text())["data_hash"]
-            if trained_on != _data_hash(work):
-                print(f"the kept {stage} stage was trained on another dataset: it runs again")
+        if meta is not None and _made_from(saved / stage / meta) != _data_hash(work):
+            why = (_reencode_face(work, saved) if stage == "face"
+                   else "it was trained on another dataset")  # fmt: skip
+            if why:
+                print(f"the kept {stage} stage is not put back, as {why}: it runs again")
                 again.add(stage)
                 continue
+            done[stage] = kept["done"][stage]
+            continue
         if stage == "speech":  # from the per-take encodings put back above
             why = _remake_speech(work, saved, kept)
             if why:

@@ -14,7 +14,9 @@ import pytest
 
 from avatar_runtime.cli import main as avatar
 from training.capture.true_mattes import MIN_REPLAY_PSNR
+from training.data.dataset import CaptureDataset
 from training.data.render_pairs import PAIRS_FORMAT
+from training.face_params import load_params
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(ROOT / "scripts"), str(ROOT / "benchmarks")]
@@ -102,23 +104,43 @@ def test_a_kept_face_waits_for_the_dataset_it_was_trained_on(built, tmp_path, ca
     assert rebuild_state.restore(work, saved) == 3  # the dataset stage runs first
     assert json.loads((work / "state.json").read_text())["done"] == {}
     assert not (work / "face").exists()
-    # the dataset stage made other bytes: the kept face is not put back
+    # the dataset stage made other bytes, which the face model reads otherwise: not put back
     shutil.copytree(built_work / "dataset", work / "dataset")
-    (work / "state.json").write_text(json.dumps({**state, "done": {
-        k: state["done"][k] for k in ("capture", "dataset")}}))  # fmt: skip
+    not_done = {**state, "done": {k: state["done"][k] for k in ("capture", "dataset")}}
+    (work / "state.json").write_text(json.dumps(not_done))
     manifest = work / "dataset" / "dataset.json"
     doc = json.loads(manifest.read_text())
     doc["files"] = {**doc["files"], "other.npy": {"size": 1, "sha256": "0"}}
     manifest.write_text(json.dumps(doc))
+    textures = sorted((work / "dataset" / "takes").glob("*/mouth.npy"))
+    for path in textures:  # a negative of the mouth
+        np.save(path, 255 - np.load(path))
     capsys.readouterr()
     assert rebuild_state.restore(work, saved) == 0
-    assert "trained on another dataset" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "trained on another dataset, and re-encodes this one" in printed
     assert "face" not in json.loads((work / "state.json").read_text())["done"]
-    # the same bytes: it is
+    assert not (work / "face").exists()
+    # other bytes the face reads as the kept encoding (as another CPU kind's): re-encoded
+    for path in textures:
+        shutil.copy2(built_work / "dataset" / path.relative_to(work / "dataset"), path)
+    assert rebuild_state.restore(work, saved) == 0
+    assert "restored the face stage from" in capsys.readouterr().out
+    assert "face" in json.loads((work / "state.json").read_text())["done"]
+    note = json.loads((work / rebuild_state.REENCODED_FILE).read_text())
+    ours = CaptureDataset(work / "dataset").content_hash
+    assert note["encoded_from"] == ours != note["trained_on"] and note["rms_sd"] < 1e-3
+    assert load_params(work / "face" / "params.npz").data_hash == ours
+    kept = load_params(saved / "face" / "params.npz")
+    assert kept.data_hash == note["trained_on"]
+    # the same bytes: put back as kept
+    shutil.rmtree(work / "face")
+    (work / "state.json").write_text(json.dumps(not_done))
     shutil.copy2(built_work / "dataset" / "dataset.json", manifest)
     assert rebuild_state.restore(work, saved) == 0
     assert "face" in json.loads((work / "state.json").read_text())["done"]
     assert (work / "face" / "mouth.json").is_file()
+    assert not (work / rebuild_state.REENCODED_FILE).exists()
 
 
 def test_the_renderer_figures_are_kept_for_a_machine_without_the_dataset(built, tmp_path,
