@@ -7,9 +7,10 @@
 #     takes' fits and encodings (the speech stage reuses those whose key still matches: about
 #     5 min a take each), an unfinished trainer's checkpoint, and the finished face, speech,
 #     animation, presets and renderer stages (then skipped; a face or renderer only once the
-#     dataset stage has remade the dataset it was trained on, same bytes). Once face and
-#     renderer are kept, so are the dataset's head, cameras, plates and parameters (what the
-#     later stages read, a few MB), and neither the detection nor the dataset stage runs again;
+#     dataset stage has remade the dataset it was trained on, same bytes, or for a face, bytes
+#     it encodes alike: another CPU kind's). Once face and renderer are kept, so are the
+#     dataset's head, cameras, plates and parameters (what the later stages read, a few MB),
+#     and neither the detection nor the dataset stage runs again;
 #   - the speech takes (more speech for the animation model, filmed by the front camera) are
 #     shot on until the capture holds SPEECH_TAKES of them (default below; raise it to add more:
 #     only the new ones are shot, fitted and encoded, and the animation stage is redone);
