@@ -221,6 +221,33 @@ def _reencode_face(work: Path, saved: Path) -> str | None:
     return None
 
 
+def _rehash_renderer_run(work: Path, saved: Path) -> None:
+    """Let the put-back unfinished renderer run resume on a work dataset of other bytes that
+    the kept face re-encoded (``_reencode_face``): the run trained on the dataset the kept
+    face's parameters were encoded from, and the work dataset encodes within the tolerance of
+    those. Its checkpoints' meta then names the work dataset (``resumed_on`` the one it
+    trained on), which ``step_loop.check_resume`` compares."""
+    run, note = work / "renderer-run", work / REENCODED_FILE
+    ours = _data_hash(work)
+    if not note.is_file() or json.loads(note.read_text())["encoded_from"] != ours:
+        return
+    for name in ("last", "best"):
+        path = run / f"{name}.json"
+        if not path.is_file():
+            continue
+        meta = json.loads(path.read_text())
+        if meta.get("data_hash") in (None, ours):
+            continue
+        if meta["data_hash"] != _made_from(saved / "face" / "params.npz"):
+            print(f"the unfinished {run.name}'s {name} checkpoint was trained on another dataset "
+                  "than the kept face's parameters: it does not resume")
+            continue
+        path.write_text(json.dumps({**meta, "data_hash": ours,
+                                    "resumed_on": [*meta.get("resumed_on", []),
+                                                   meta["data_hash"]]}, indent=1))  # fmt: skip
+        print(f"the unfinished {run.name}'s {name} checkpoint resumes on the re-encoded dataset")
+
+
 def restore(work: Path, saved: Path) -> int:
     """Put ``saved`` back into ``work`` (module docstring), holding it as a build does: not
     while a build runs on it."""
@@ -286,6 +313,8 @@ def _restore(work: Path, saved: Path) -> int:
             _copy(saved / stage, work / stage)
         done[stage] = kept["done"][stage]
         print(f"restored the {stage} stage from {saved}")
+    if "face" in done and not waiting:
+        _rehash_renderer_run(work, saved)
     path.write_text(json.dumps(state, indent=1) + "\n")
     if waiting:
         print(f"kept but not yet restored: {', '.join(waiting)} (the dataset stage runs first)")

@@ -133,6 +133,19 @@ def test_a_kept_face_waits_for_the_dataset_it_was_trained_on(built, tmp_path, ca
     assert load_params(work / "face" / "params.npz").data_hash == ours
     kept = load_params(saved / "face" / "params.npz")
     assert kept.data_hash == note["trained_on"]
+    # an unfinished renderer run of the kept parameters' dataset resumes on this one
+    run = work / "renderer-run"
+    run.mkdir()
+    (run / "last.json").write_text(json.dumps({"data_hash": kept.data_hash, "step": 500}))
+    (run / "best.json").write_text(json.dumps({"data_hash": "of another dataset"}))
+    capsys.readouterr()
+    rebuild_state._rehash_renderer_run(work, saved)
+    printed = capsys.readouterr().out
+    last = json.loads((run / "last.json").read_text())
+    assert last == {"data_hash": ours, "step": 500, "resumed_on": [kept.data_hash]}
+    assert json.loads((run / "best.json").read_text())["data_hash"] == "of another dataset"
+    assert "best checkpoint was trained on another dataset than the kept face's" in printed
+    shutil.rmtree(run)
     # the same bytes: put back as kept
     shutil.rmtree(work / "face")
     (work / "state.json").write_text(json.dumps(not_done))
