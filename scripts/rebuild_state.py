@@ -183,7 +183,8 @@ def _reencode_face(work: Path, saved: Path) -> str | None:
     """Put the kept face stage back for a work dataset of other bytes (``REENCODED_RMS_SD``):
     encode the work dataset with the kept face model, and keep that encoding as the stage's
     ``params.npz`` if it is within the tolerance of the kept one; returns why not, or None. The
-    models' meta keeps the hash they were trained on; ``face/reencoded.json`` says the rest."""
+    models' meta keeps the hash they were trained on; ``face/reencoded.json`` names it, the one
+    the kept parameters were encoded from, the work dataset's, and the figures."""
     import numpy as np
 
     from avatar_runtime.session.capacity import cpu_model
@@ -212,12 +213,14 @@ def _reencode_face(work: Path, saved: Path) -> str | None:
     _copy(saved / "face", work / "face")
     write_params(work / "face" / "params.npz", ds, x)
     (work / REENCODED_FILE).write_text(json.dumps({
-        "trained_on": old.data_hash, "encoded_from": ds.content_hash, "rms_sd": round(rms, 4),
-        "max_sd": round(worst, 4), "tolerance_rms_sd": REENCODED_RMS_SD,
+        "trained_on": json.loads((saved / "face" / "mouth.json").read_text())["data_hash"],
+        "kept_encoded_from": old.data_hash, "encoded_from": ds.content_hash,
+        "rms_sd": round(rms, 4), "max_sd": round(worst, 4), "tolerance_rms_sd": REENCODED_RMS_SD,
         "machine": f"{cpu_model()}{_avx512()}"}, indent=1) + "\n")
     print(f"restored the face stage from {saved}, re-encoded: the dataset made again has other "
-          f"bytes than the one it was trained on ({old.data_hash[:12]}...), and its encoding "
-          f"sits {rms:.3f} sd RMS (its worst part; {worst:.2f} at worst) off the kept one")
+          f"bytes than the one its parameters were encoded from ({old.data_hash[:12]}...), and "
+          f"its encoding sits {rms:.3f} sd RMS (its worst part; {worst:.2f} at worst) off the "
+          "kept one")
     return None
 
 

@@ -132,7 +132,7 @@ def test_a_kept_face_waits_for_the_dataset_it_was_trained_on(built, tmp_path, ca
     assert note["encoded_from"] == ours != note["trained_on"] and note["rms_sd"] < 1e-3
     assert load_params(work / "face" / "params.npz").data_hash == ours
     kept = load_params(saved / "face" / "params.npz")
-    assert kept.data_hash == note["trained_on"]
+    assert kept.data_hash == note["kept_encoded_from"] == note["trained_on"]
     # an unfinished renderer run of the kept parameters' dataset resumes on this one
     run = work / "renderer-run"
     run.mkdir()
