@@ -162,13 +162,6 @@ def _remake_speech(work: Path, saved: Path, kept: dict) -> str | None:
     return None
 
 
-def _avx512() -> str:
-    try:
-        return " (AVX-512)" if " avx512f" in Path("/proc/cpuinfo").read_text() else " (no AVX-512)"
-    except OSError:
-        return ""
-
-
 def _made_from(path: Path) -> str:
     """The dataset hash that ``path`` (a stage's meta or parameters) names."""
     if path.suffix == ".npz":
@@ -190,6 +183,7 @@ def _reencode_face(work: Path, saved: Path) -> str | None:
     from avatar_runtime.session.capacity import cpu_model
     from training.data.dataset import CaptureDataset
     from training.face_params import POSE, Z_EYES, Z_MOUTH, encode_takes, load_params, write_params
+    from training.step_loop import cpu_flags
     from training.train_face import load_face_model
 
     ds = CaptureDataset(work / "dataset")
@@ -216,7 +210,8 @@ def _reencode_face(work: Path, saved: Path) -> str | None:
         "trained_on": json.loads((saved / "face" / "mouth.json").read_text())["data_hash"],
         "kept_encoded_from": old.data_hash, "encoded_from": ds.content_hash,
         "rms_sd": round(rms, 4), "max_sd": round(worst, 4), "tolerance_rms_sd": REENCODED_RMS_SD,
-        "machine": f"{cpu_model()}{_avx512()}"}, indent=1) + "\n")
+        "machine": f"{cpu_model()} ({'' if 'avx512f' in cpu_flags() else 'no '}AVX-512)",
+    }, indent=1) + "\n")
     print(f"restored the face stage from {saved}, re-encoded: the dataset made again has other "
           f"bytes than the one its parameters were encoded from ({old.data_hash[:12]}...), and "
           f"its encoding sits {rms:.3f} sd RMS (its worst part; {worst:.2f} at worst) off the "

@@ -83,12 +83,17 @@ def check_resume(out_dir: Any, meta: dict[str, Any], data_hash: str, saved: dict
 
 
 @functools.cache
-def cpu_has_amx() -> bool:
-    """Whether the CPU has AMX tiles (the ``amx_tile`` flag of Linux's /proc/cpuinfo)."""
+def cpu_flags() -> frozenset[str]:
+    """The words of Linux's /proc/cpuinfo (its ``flags`` among them; empty elsewhere)."""
     try:
-        return "amx_tile" in Path("/proc/cpuinfo").read_text().split()
+        return frozenset(Path("/proc/cpuinfo").read_text().split())
     except OSError:
-        return False
+        return frozenset()
+
+
+def cpu_has_amx() -> bool:
+    """Whether the CPU has AMX tiles (the ``amx_tile`` flag)."""
+    return "amx_tile" in cpu_flags()
 
 
 def use_bf16(requested: bool) -> bool:
